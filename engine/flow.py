@@ -1,0 +1,64 @@
+"""The carrier flow: mean upward flow plus frozen decaying (or homogeneous) turbulence.
+
+Decaying grid turbulence (DESIGN.md section 1): V² / <u_i'²> = A_i (y/M - xi0)^n, lateral components equal.
+k = (2 <u'²> + <v'²>) / 2 and, because the mean flow carries the decay past a point at speed V, eps = -V dk/dy,
+which for a common exponent and origin gives eps = n V k / (M (y/M - xi0)).
+The eddy interaction model uses T_I = C k/eps and L_I = (2k/3)^(1/2) T_I.
+
+``flow`` below is the float array made by :func:`flow_tuple`:
+(model, V, M, A_lateral, A_streamwise, xi0, n, C, var_lateral_h, var_streamwise_h, T_h);
+model 0 = decaying, 1 = homogeneous.
+"""
+
+import math
+
+import numba as nb
+import numpy as np
+
+
+def flow_tuple(params):
+    """Pack the flow constants of ``params`` for the kernels."""
+    return np.array([
+        0.0 if params.turbulence_model == "decaying" else 1.0,
+        float(params.mean_flow),
+        float(params.grid_mesh),
+        float(params.decay_lateral),
+        float(params.decay_streamwise),
+        float(params.decay_origin),
+        float(params.decay_exponent),
+        float(params.eddy_time_constant),
+        float(params.homogeneous_variance_lateral),
+        float(params.homogeneous_variance_streamwise),
+        float(params.homogeneous_eddy_lifetime),
+    ])
+
+
+@nb.njit(cache=True)
+def turbulence_at(flow, y):
+    """(lateral variance m²/s², streamwise variance m²/s², k m²/s², eps m²/s³, T_I s) at height ``y`` (m).
+
+    For the decaying law, heights at or below the virtual origin have no defined turbulence: returns NaNs there
+    (the caller reports it).
+    """
+    V = flow[1]
+    M = flow[2]
+    a_lat = flow[3]
+    a_str = flow[4]
+    xi0 = flow[5]
+    n = flow[6]
+    C = flow[7]
+    if flow[0] == 1.0:
+        var_lat_h = flow[8]
+        var_str_h = flow[9]
+        t_h = flow[10]
+        k = var_lat_h + 0.5 * var_str_h
+        return var_lat_h, var_str_h, k, (C * k / t_h if t_h > 0 else math.inf), t_h
+    s = y / M - xi0
+    if not s > 0.0:
+        return math.nan, math.nan, math.nan, math.nan, math.nan
+    decay = s ** n
+    var_lat = V * V / (a_lat * decay)
+    var_str = V * V / (a_str * decay)
+    k = var_lat + 0.5 * var_str
+    eps = n * abs(V) * k / (M * s)
+    return var_lat, var_str, k, eps, C * k / eps

@@ -1,0 +1,137 @@
+"""Kernels shared by both drivers: particle-own events and the statistics pass at a sample time."""
+
+import numba as nb
+import numpy as np
+
+from .eddies import new_eddy
+from .motion import move_to, position_velocity, set_drag
+from .stats import NCHUNK, NQ, add_moments
+
+
+@nb.njit(cache=True)
+def own_event(state, i, t, phys):
+    """Particle ``i``'s next own event at time ``t``: an eddy change, or a drag-factor refresh."""
+    move_to(state, i, t, phys.ballistic)
+    if state.t_eddy[i] <= state.t_refresh[i]:
+        ok = new_eddy(state, i, t, phys)
+    else:
+        set_drag(state, i, phys.drag_mode, phys.nu)
+        ok = True
+    state.t_refresh[i] = t + phys.refresh
+    state.stamp[i] += 1
+    return ok
+
+
+@nb.njit(cache=True)
+def own_events_before(state, i, t, phys):
+    """Process particle ``i``'s own events strictly before ``t``. False if the turbulence became undefined."""
+    while True:
+        tn = min(state.t_eddy[i], state.t_refresh[i])
+        if not tn < t:
+            return True
+        if not own_event(state, i, tn, phys):
+            return False
+
+
+@nb.njit(cache=True)
+def start_particles(state, phys):
+    """First eddy (or mean-flow drag) for every particle at its clock t0. Returns the first bad index or -1."""
+    for i in range(state.t0.shape[0]):
+        state.t_refresh[i] = state.t0[i] + phys.refresh
+        if not new_eddy(state, i, state.t0[i], phys):
+            return i
+    return -1
+
+
+@nb.njit(parallel=True, cache=True)
+def advance_all(state, phys, t):
+    """Own events of every particle strictly before ``t`` (independent particles). Returns a bad index or -1."""
+    n = state.t0.shape[0]
+    bad = np.full(NCHUNK, -1, np.int64)
+    for c in nb.prange(NCHUNK):
+        for i in range(c * n // NCHUNK, (c + 1) * n // NCHUNK):
+            if not own_events_before(state, i, t, phys):
+                bad[c] = i
+                break
+    return bad.max()
+
+
+@nb.njit(parallel=True, cache=True)
+def sample_pass(state, phys, obs, k, t, advance):
+    """Sample ``k`` at time ``t``: moments per species and R11 sums of the stations already started.
+
+    With ``advance`` the particles' own events before ``t`` are processed first (independent particles).
+    Then stations whose height the puff's mean has reached start. Returns a bad particle index or -1.
+    """
+    n = state.t0.shape[0]
+    n_species = obs.moments.shape[1]
+    n_st = obs.station_k.shape[0]
+    n_lag = obs.r11.shape[1]
+    buf = np.zeros((NCHUNK, n_species, NQ))
+    rbuf = np.zeros((NCHUNK, n_st, n_species))
+    bad = np.full(NCHUNK, -1, np.int64)
+    lags = np.full(n_st, -1, np.int64)
+    uref = obs.uref
+    for st in range(n_st):
+        if obs.station_k[st] >= 0 and k - obs.station_k[st] < n_lag:
+            lags[st] = k - obs.station_k[st]
+    for c in nb.prange(NCHUNK):
+        x = np.empty(3)
+        v = np.empty(3)
+        for i in range(c * n // NCHUNK, (c + 1) * n // NCHUNK):
+            if advance and not own_events_before(state, i, t, phys):
+                bad[c] = i
+            position_velocity(state, i, t, phys.ballistic, x, v)
+            add_moments(buf[c], state, i, x, v)
+            for st in range(n_st):
+                if lags[st] >= 0:
+                    rbuf[c, st, state.species[i]] += v[0] * uref[st, i, 0] + v[2] * uref[st, i, 1]
+    obs.times[k] = t
+    obs.moments[k] = buf.sum(axis=0)
+    for st in range(n_st):
+        if lags[st] >= 0:
+            obs.r11[st, lags[st]] = rbuf[:, st].sum(axis=0)
+    # stations reached by the puff's mean height (all species together)
+    total = 0.0
+    height = 0.0
+    for s in range(n_species):
+        total += obs.moments[k, s, 0]
+        height += obs.moments[k, s, 1]
+    mean_height = height / total
+    for st in range(n_st):
+        if obs.station_k[st] < 0 and mean_height >= obs.station_y[st]:
+            obs.station_k[st] = k
+            start_station(state, phys, obs, st, t)
+    return bad.max()
+
+
+@nb.njit(parallel=True, cache=True)
+def start_station(state, phys, obs, st, t):
+    """Keep every particle's lateral velocity at t_s = ``t`` for station ``st``; lag 0 of its R11 sums."""
+    n = state.t0.shape[0]
+    n_species = obs.moments.shape[1]
+    rbuf = np.zeros((NCHUNK, n_species))
+    uref = obs.uref[st]  # hoisted: writes through a tuple attribute inside prange do not persist
+    for c in nb.prange(NCHUNK):
+        x = np.empty(3)
+        v = np.empty(3)
+        for i in range(c * n // NCHUNK, (c + 1) * n // NCHUNK):
+            position_velocity(state, i, t, phys.ballistic, x, v)
+            uref[i, 0] = v[0]
+            uref[i, 1] = v[2]
+            rbuf[c, state.species[i]] += v[0] * v[0] + v[2] * v[2]
+    obs.r11[st, 0] = rbuf.sum(axis=0)
+
+
+@nb.njit(cache=True)
+def run_independent(state, phys, obs, k, t_end, dt_sample):
+    """Advance independent particles to ``t_end``, sampling at every k * dt_sample <= t_end.
+
+    Returns (next sample index, bad particle index or -1).
+    """
+    while k < obs.times.shape[0] and k * dt_sample <= t_end:
+        bad = sample_pass(state, phys, obs, k, k * dt_sample, True)
+        if bad >= 0:
+            return k, bad
+        k += 1
+    return k, advance_all(state, phys, t_end)

@@ -1,0 +1,170 @@
+"""Every physical constant and switch of a run, in one frozen object.
+
+All quantities are SI. y is vertical and upward (the mean-flow direction, distance from the grid); x and z are
+lateral. Gravity acts along -y.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+_CALIBRATION_FILE = Path(__file__).with_name("flow_calibration.json")
+
+
+def _calibrated(name: str, fallback: float) -> float:
+    """Flow constant from ``flow_calibration.json`` (written by ``puffviz calibrate``), else ``fallback``."""
+    try:
+        return float(json.loads(_CALIBRATION_FILE.read_text())["constants"][name])
+    except (OSError, KeyError, ValueError):
+        return fallback
+
+
+DRAG_LAWS = ("schiller-naumann", "stokes", "none")
+TURBULENCE_MODELS = ("decaying", "homogeneous")
+
+
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Physical constants and switches of a run (SI units).
+
+    Fluid and gravity
+        gravity: m/s², acts along -y.  fluid_density: kg/m³.  fluid_kinematic_viscosity: m²/s.
+        mean_flow: m/s, upward mean air velocity V (U = W = 0).
+    Drag (paper eq. 1)
+        drag: "schiller-naumann" (f = 1 + 0.15 Re_p^0.687), "stokes" (f = 1) or "none" (ballistic: gravity only).
+        drag_refresh_interval: s. The drag factor f is re-evaluated at every eddy change and every collision; with a
+            value here it is also re-evaluated at least this often (the exact solution holds f fixed in between).
+            None = only at eddy changes and collisions (the paper's choice).
+    Turbulence (eddy interaction model)
+        turbulence: eddy interaction model on/off (off: the particle sees the mean flow only).
+        turbulence_model: "decaying" (frozen grid turbulence, V²/<u_i'²> = A_i (y/M - xi0)^n) or "homogeneous"
+            (constant variances and a fixed eddy lifetime, for tests and demos).
+        grid_mesh: m, M.  decay_lateral: A for the lateral components (u = w).  decay_streamwise: A for v.
+        decay_origin: xi0 (in units of M).  decay_exponent: n.   Defaults: the project's calibration
+            (engine/flow_calibration.json, written by ``puffviz calibrate``).
+        eddy_time_constant: C in T_I = C k/eps (paper: 0.3).   eddy_crossing: apply the crossing time limit.
+        homogeneous_variance_lateral, homogeneous_variance_streamwise: m²/s².  homogeneous_eddy_lifetime: s.
+    Collisions (paper eqs. 4-6)
+        collisions: exact hard-sphere collisions on/off.  restitution: e, normal.  tangential_restitution: beta
+            (+1 perfectly rough, -1 smooth, 0 sticking).  rotation: carry angular velocities (needed unless beta = -1).
+        inelastic_threshold: m/s. A collision whose normal approach speed is below this is made elastic, so that
+            pairs pressed together with e < 1 cannot collide endlessly in finite time. Irrelevant for e = 1.
+        collision_block: s, the longest time window over which candidate pairs are found at once (a speed setting;
+            results do not depend on it beyond round-off).
+        record_collisions: keep a log (time, i, j) of every collision.
+    Domain
+        lateral_period: m, period W in x and z; None = unbounded.  vertical_period: m; None = unbounded.
+    Observation (streaming statistics)
+        sample_interval: s between statistics samples (on the fixed grid t = k * sample_interval).
+        stations: y/M at which R11 starts (when the puff's mean height passes).  lag_window: s of R11 lags.
+    """
+
+    gravity: float = 9.81
+    fluid_density: float = 1.205
+    fluid_kinematic_viscosity: float = 14.93e-6
+    mean_flow: float = 6.55
+    turbulence: bool = True
+    drag: str = "schiller-naumann"
+    collisions: bool = True
+    restitution: float = 1.0
+    tangential_restitution: float = 1.0
+    lateral_period: float | None = None
+    vertical_period: float | None = None
+    record_collisions: bool = False
+    # --- drag
+    drag_refresh_interval: float | None = None
+    # --- turbulence
+    turbulence_model: str = "decaying"
+    grid_mesh: float = 0.0254
+    decay_lateral: float = dataclasses.field(default_factory=lambda: _calibrated("decay_lateral", 600.0))
+    decay_streamwise: float = dataclasses.field(default_factory=lambda: _calibrated("decay_streamwise", 600.0))
+    decay_origin: float = dataclasses.field(default_factory=lambda: _calibrated("decay_origin", 0.0))
+    decay_exponent: float = dataclasses.field(default_factory=lambda: _calibrated("decay_exponent", 1.2))
+    eddy_time_constant: float = 0.3
+    eddy_crossing: bool = True
+    homogeneous_variance_lateral: float = 0.01
+    homogeneous_variance_streamwise: float = 0.01
+    homogeneous_eddy_lifetime: float = 0.01
+    # --- collisions
+    rotation: bool = True
+    inelastic_threshold: float = 1e-7
+    collision_block: float = 5e-4
+    # --- observation
+    sample_interval: float = 1e-3
+    stations: tuple = (41.0, 73.0, 171.0)
+    lag_window: float = 0.2
+
+    def __post_init__(self):
+        object.__setattr__(self, "stations", tuple(float(s) for s in self.stations))
+        self.validate()
+
+    # ------------------------------------------------------------------ validation
+    def validate(self) -> None:
+        """Raise ValueError naming the first field whose value is outside its allowed range."""
+
+        def need(ok: bool, field: str, allowed: str):
+            if not ok:
+                raise ValueError(f"Params.{field} = {getattr(self, field)!r}: must be {allowed}")
+
+        def finite(field, lo=None, hi=None, lo_open=False, allowed=None):
+            v = getattr(self, field)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if ok and lo is not None:
+                ok = v > lo if lo_open else v >= lo
+            if ok and hi is not None:
+                ok = v <= hi
+            if allowed is None:
+                rng = []
+                if lo is not None:
+                    rng.append(("> " if lo_open else ">= ") + repr(lo))
+                if hi is not None:
+                    rng.append("<= " + repr(hi))
+                allowed = "a finite number" + (" " + " and ".join(rng) if rng else "")
+            need(ok, field, allowed)
+
+        finite("gravity", 0.0)
+        finite("fluid_density", 0.0)
+        finite("fluid_kinematic_viscosity", 0.0, lo_open=True)
+        finite("mean_flow")
+        need(self.drag in DRAG_LAWS, "drag", f"one of {DRAG_LAWS}")
+        need(self.turbulence_model in TURBULENCE_MODELS, "turbulence_model", f"one of {TURBULENCE_MODELS}")
+        for flag in ("turbulence", "collisions", "record_collisions", "eddy_crossing", "rotation"):
+            need(isinstance(getattr(self, flag), bool), flag, "True or False")
+        need(not (self.turbulence and self.drag == "none"), "turbulence",
+             "False when drag = 'none' (a ballistic particle feels no fluid)")
+        finite("restitution", 0.0, 1.0)
+        finite("tangential_restitution", -1.0, 1.0)
+        for field in ("lateral_period", "vertical_period", "drag_refresh_interval"):
+            if getattr(self, field) is not None:
+                finite(field, 0.0, lo_open=True, allowed="None or a finite number > 0")
+        finite("grid_mesh", 0.0, lo_open=True)
+        finite("decay_lateral", 0.0, lo_open=True)
+        finite("decay_streamwise", 0.0, lo_open=True)
+        finite("decay_origin")
+        finite("decay_exponent", 0.0, lo_open=True)
+        finite("eddy_time_constant", 0.0, lo_open=True)
+        finite("homogeneous_variance_lateral", 0.0)
+        finite("homogeneous_variance_streamwise", 0.0)
+        finite("homogeneous_eddy_lifetime", 0.0, lo_open=True)
+        finite("inelastic_threshold", 0.0)
+        finite("collision_block", 0.0, lo_open=True)
+        finite("sample_interval", 0.0, lo_open=True)
+        finite("lag_window", 0.0)
+        need(all(math.isfinite(s) for s in self.stations), "stations", "a tuple of finite y/M values")
+        need(list(self.stations) == sorted(self.stations), "stations", "in increasing order")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def dynamic_viscosity(self) -> float:
+        """mu = rho nu, Pa s."""
+        return self.fluid_density * self.fluid_kinematic_viscosity
+
+    def replace(self, **changes) -> "Params":
+        """A copy with some fields changed (validated)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"Params has no field(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)

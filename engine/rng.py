@@ -1,0 +1,57 @@
+"""Counter-based random numbers: one seed, an independent stream per particle.
+
+A draw is a pure function of (seed, particle, counter), so a run does not depend on thread scheduling, on the order in
+which particles are processed, or on how often the caller observes. SplitMix64 (Steele, Lea & Flood 2014) serves as
+the mixing function; normals come from the Box-Muller transform.
+"""
+
+import math
+
+import numba as nb
+import numpy as np
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S11 = np.uint64(11)
+_TWO53 = 1.0 / 9007199254740992.0
+
+
+@nb.njit(cache=True, inline="always")
+def splitmix64(x):
+    z = x + _GOLDEN
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@nb.njit(cache=True)
+def particle_key(seed, particle):
+    """The 64-bit key of one particle's stream."""
+    return splitmix64(splitmix64(np.uint64(seed)) ^ splitmix64(np.uint64(particle) + _GOLDEN))
+
+
+@nb.njit(cache=True, inline="always")
+def uniform(key, counter):
+    """A double in (0, 1) from the stream ``key`` at position ``counter``."""
+    return ((splitmix64(key ^ splitmix64(np.uint64(counter))) >> _S11) + 0.5) * _TWO53
+
+
+@nb.njit(cache=True)
+def normal_pair(key, counter):
+    """Two independent standard normals (Box-Muller) from uniforms ``2 counter`` and ``2 counter + 1``."""
+    u1 = uniform(key, 2 * counter)
+    u2 = uniform(key, 2 * counter + 1)
+    r = math.sqrt(-2.0 * math.log(u1))
+    return r * math.cos(2.0 * math.pi * u2), r * math.sin(2.0 * math.pi * u2)
+
+
+@nb.njit(cache=True)
+def eddy_normals(key, eddy):
+    """Three independent standard normals for the ``eddy``-th eddy of a particle."""
+    z0, z1 = normal_pair(key, 2 * eddy)
+    z2, _ = normal_pair(key, 2 * eddy + 1)
+    return z0, z1, z2

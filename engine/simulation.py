@@ -1,0 +1,280 @@
+"""The simulation: a thin Python wrapper that validates inputs, owns the state and calls the kernels.
+
+Order of operations (written once; the kernels follow it):
+
+1. At creation, every particle meets its first eddy at t = 0 (drag evaluated from its slip), and sample 0 is taken.
+2. ``advance(t_end)`` walks the fixed sample grid t_k = k * sample_interval up to t_end. Between two samples:
+   - without collisions, each particle independently processes its own events (eddy changes, drag refreshes) in
+     time order, lazily: nothing happens to a particle between its events;
+   - with collisions, the window is cut into blocks of at most ``collision_block``; in each block the candidate
+     pairs are found once from a cell list, and collisions and own events are processed in exact time order from
+     one event queue; after an event only the particles it touched are re-predicted.
+3. At each t_k the statistics pass evaluates every trajectory at t_k and adds the moments; a station's R11 starts at
+   the first sample at which the puff's mean height has reached it.
+4. Then the state is carried to t_end (own events before t_end are processed); the next call continues from there.
+
+The result does not depend on how often ``advance`` is called (only on the sample grid).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .kernels import run_independent, start_particles
+from .params import Params
+from .state import new_state, physics_from
+from .stats import NQ, derived
+
+
+class Observations(NamedTuple):
+    times: np.ndarray        # (K,) s
+    moments: np.ndarray      # (K, S, NQ)
+    collisions: np.ndarray   # (K,) int64, total collisions up to t_k
+    station_y: np.ndarray    # (n_st,) m
+    station_k: np.ndarray    # (n_st,) int64, sample index of t_s, -1 until reached
+    uref: np.ndarray         # (n_st, N, 2) m/s, lateral velocities at t_s
+    r11: np.ndarray          # (n_st, L, S), sums of u(t_s + l dt) . u(t_s)
+
+
+class Snapshot(NamedTuple):
+    """Read-only copies of the state at ``time``: SI units, shapes (N, 3) or (N,)."""
+    time: float
+    position: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+    collision_count: np.ndarray
+    fluid_velocity_seen: np.ndarray
+    diameter: np.ndarray
+    species: np.ndarray
+
+
+class Statistics(NamedTuple):
+    """Streaming statistics up to the current time, per species (last axis S) unless said otherwise.
+
+    time (K,) s; lateral_dispersion <X²> (K, S) m²; lateral_velocity_variance <u_p²> (K, S) m²/s²;
+    mean_height (K, S) m; mean_vertical_velocity (K, S) m/s; vertical_velocity_variance (K, S);
+    vertical_spread (K, S) m²; collisions (K,) total so far; station_y_over_m (n_st,);
+    station_time (n_st,) s (NaN until reached); lag (L,) s; r11 (n_st, L, S), NaN where no data yet;
+    species_count (S,).
+    """
+    time: np.ndarray
+    lateral_dispersion: np.ndarray
+    lateral_velocity_variance: np.ndarray
+    mean_height: np.ndarray
+    mean_vertical_velocity: np.ndarray
+    vertical_velocity_variance: np.ndarray
+    vertical_spread: np.ndarray
+    collisions: np.ndarray
+    station_y_over_m: np.ndarray
+    station_time: np.ndarray
+    lag: np.ndarray
+    r11: np.ndarray
+    species_count: np.ndarray
+
+
+def _readonly(a):
+    a = np.array(a, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+class Simulation:
+    """A puff of particles advanced through the model of DESIGN.md section 1. Build with :meth:`from_arrays`."""
+
+    def __init__(self, params: Params, state, seed: int, n_species: int):
+        self.params = params
+        self.seed = seed
+        self._state = state
+        self._phys = physics_from(params)
+        self._time = 0.0
+        self._k_next = 0
+        n = len(state.t0)
+        n_st = len(params.stations)
+        n_lag = int(math.floor(params.lag_window / params.sample_interval + 1e-9)) + 1
+        self._obs = Observations(
+            times=np.zeros(0), moments=np.zeros((0, n_species, NQ)), collisions=np.zeros(0, np.int64),
+            station_y=np.array(params.stations, float) * params.grid_mesh,
+            station_k=np.full(n_st, -1, np.int64),
+            uref=np.zeros((n_st, n, 2)), r11=np.zeros((n_st, n_lag, n_species)),
+        )
+        self._collider = None
+        self.counters = {"collisions": 0, "eddy_changes": 0}
+        bad = start_particles(state, self._phys)
+        if bad >= 0:
+            raise ValueError(self._undefined_turbulence(bad))
+        if params.collisions:
+            from .collisions import Collider
+            self._collider = Collider(self)
+        self.advance(0.0)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_arrays(cls, params, positions, velocities, diameters, densities, seed=0, species=None):
+        """A simulation from particle arrays (SI): positions, velocities (N, 3); diameters, densities (N,).
+
+        ``species`` (N,) ints labels the particles for per-species statistics; by default one species per distinct
+        (diameter, density) pair, in order of first appearance. Positions may lie anywhere (they are unwrapped);
+        velocities are the particles' velocities at t = 0 (they start with no spin).
+        """
+        if not isinstance(params, Params):
+            raise TypeError(f"params must be an engine.Params, got {type(params).__name__}")
+        positions = _array("positions", positions, (None, 3))
+        n = positions.shape[0]
+        if n == 0:
+            raise ValueError("positions: the particle set is empty (N = 0); give at least one particle")
+        velocities = _array("velocities", velocities, (n, 3))
+        diameters = _array("diameters", diameters, (n,))
+        densities = _array("densities", densities, (n,))
+        if np.any(diameters <= 0):
+            raise ValueError(f"diameters: must be > 0 m (particle {int(np.argmax(diameters <= 0))} has "
+                             f"{diameters[diameters <= 0][0]!r})")
+        if np.any(densities < params.fluid_density):
+            i = int(np.argmax(densities < params.fluid_density))
+            raise ValueError(f"densities: must be >= the fluid density {params.fluid_density} kg/m³ "
+                             f"(particle {i} has {densities[i]!r})")
+        if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < 2 ** 63):
+            raise ValueError(f"seed: must be an integer in [0, 2**63), got {seed!r}")
+        if species is None:
+            pairs = {}
+            species = np.array([pairs.setdefault((d, r), len(pairs)) for d, r in zip(diameters, densities)])
+        else:
+            species = np.asarray(species)
+            if species.shape != (n,) or not np.issubdtype(species.dtype, np.integer) or species.min() < 0:
+                raise ValueError("species: must be (N,) non-negative integers")
+        if params.collisions:
+            _check_periods(params, diameters)
+        state = new_state(params, positions, velocities, diameters, densities, species, int(seed))
+        return cls(params, state, int(seed), int(species.max()) + 1)
+
+    # ------------------------------------------------------------------ running
+    @property
+    def time(self) -> float:
+        return self._time
+
+    @property
+    def n_particles(self) -> int:
+        return len(self._state.t0)
+
+    def advance(self, t_end: float) -> "Simulation":
+        """Advance to the absolute time ``t_end`` (s), sampling statistics on the way. Returns self."""
+        t_end = float(t_end)
+        if not math.isfinite(t_end):
+            raise ValueError(f"advance: t_end must be finite, got {t_end!r}")
+        if t_end < self._time:
+            raise ValueError(f"advance: t_end = {t_end!r} s is before the current time {self._time!r} s")
+        dt = self.params.sample_interval
+        k_last = int(math.floor(t_end / dt + 1e-12))
+        self._reserve(k_last + 1)
+        if self._collider is None:
+            k, bad = run_independent(self._state, self._phys, self._obs, self._k_next, t_end, dt)
+            if bad >= 0:
+                raise RuntimeError(self._undefined_turbulence(bad))
+        else:
+            k = self._collider.run(self._k_next, t_end)
+        self._k_next = k
+        self._time = t_end
+        return self
+
+    def _reserve(self, n_samples):
+        obs = self._obs
+        if obs.times.shape[0] >= n_samples:
+            return
+        size = max(n_samples, int(1.5 * obs.times.shape[0]) + 16)
+        grow = size - obs.times.shape[0]
+        self._obs = obs._replace(
+            times=np.concatenate([obs.times, np.zeros(grow)]),
+            moments=np.concatenate([obs.moments, np.zeros((grow,) + obs.moments.shape[1:])]),
+            collisions=np.concatenate([obs.collisions, np.zeros(grow, np.int64)]),
+        )
+
+    def _undefined_turbulence(self, i):
+        y = self._state.x0[i, 1]
+        return (f"particle {i} is at y = {y:.6g} m (y/M = {y / self.params.grid_mesh:.4g}), at or below the decay "
+                f"law's virtual origin y/M = {self.params.decay_origin:.4g}: the turbulence is undefined there. "
+                f"Release the particles above it or use turbulence_model='homogeneous'.")
+
+    # ------------------------------------------------------------------ observing
+    def snapshot(self) -> Snapshot:
+        """Read-only copies of the particles at the current time (positions unwrapped)."""
+        from .kernels_snapshot import evaluate_all
+        x, v = evaluate_all(self._state, self._phys, self._time)
+        s = self._state
+        return Snapshot(self._time, _readonly(x), _readonly(v), _readonly(s.omega), _readonly(s.collision_count),
+                        _readonly(s.uf), _readonly(s.diameter), _readonly(s.species))
+
+    def statistics(self) -> Statistics:
+        """The streaming statistics so far (read-only copies)."""
+        obs = self._obs
+        k = self._k_next
+        d = derived(obs.moments[:k])
+        n_lag = obs.r11.shape[1]
+        dt = self.params.sample_interval
+        r11 = np.full(obs.r11.shape, np.nan)
+        t_s = np.full(len(obs.station_k), np.nan)
+        for st, ks in enumerate(obs.station_k):
+            if ks >= 0:
+                t_s[st] = ks * dt
+                filled = min(n_lag, k - ks)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    r11[st, :filled] = obs.r11[st, :filled] / obs.r11[st, 0]
+        return Statistics(
+            time=_readonly(obs.times[:k]),
+            lateral_dispersion=_readonly(d["lateral_dispersion"]),
+            lateral_velocity_variance=_readonly(d["lateral_velocity_variance"]),
+            mean_height=_readonly(d["mean_height"]),
+            mean_vertical_velocity=_readonly(d["mean_vertical_velocity"]),
+            vertical_velocity_variance=_readonly(d["vertical_velocity_variance"]),
+            vertical_spread=_readonly(d["vertical_spread"]),
+            collisions=_readonly(obs.collisions[:k]),
+            station_y_over_m=_readonly(np.array(self.params.stations)),
+            station_time=_readonly(t_s),
+            lag=_readonly(np.arange(n_lag) * dt),
+            r11=_readonly(r11),
+            species_count=_readonly(obs.moments[0, :, 0] if k else np.zeros(obs.moments.shape[1])),
+        )
+
+    def collision_log(self) -> np.ndarray:
+        """Structured array (time, i, j) of every collision so far (empty unless params.record_collisions)."""
+        if self._collider is None:
+            return np.zeros(0, dtype=[("time", "f8"), ("i", "i8"), ("j", "i8")])
+        return self._collider.log()
+
+    def required_end_time(self) -> float:
+        """An estimate (s) of when the last station's R11 lag window will be full, from the mean rise speed so far."""
+        st = self.statistics()
+        y_last = max(self.params.stations) * self.params.grid_mesh
+        if len(st.time) < 2:
+            return math.nan
+        rise = (st.mean_height[-1] @ st.species_count - st.mean_height[0] @ st.species_count) / st.species_count.sum()
+        if rise <= 0:
+            return math.nan
+        speed = rise / st.time[-1]
+        y0 = st.mean_height[0] @ st.species_count / st.species_count.sum()
+        return (y_last - y0) / speed + self.params.lag_window
+
+
+def _array(name, value, shape):
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be an array of numbers") from None
+    want = tuple(a.shape[i] if s is None and a.ndim == len(shape) else s for i, s in enumerate(shape))
+    if a.shape != want:
+        raise ValueError(f"{name}: must have shape {tuple('N' if s is None else s for s in shape)}"
+                         f"{' with N = ' + str(shape[0]) if shape[0] is not None else ''}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: contains NaN or infinite values (first at flat index "
+                         f"{int(np.argmax(~np.isfinite(a.ravel())))})")
+    return a
+
+
+def _check_periods(params, diameters):
+    dmax = float(diameters.max())
+    for field in ("lateral_period", "vertical_period"):
+        p = getattr(params, field)
+        if p is not None and p < 4.0 * dmax:
+            raise ValueError(f"Params.{field} = {p!r} m: must be at least 4 particle diameters "
+                             f"({4 * dmax:.3g} m) for collisions across the periodic boundary to be unambiguous")
