@@ -1,0 +1,76 @@
+"""``puffviz bench --quick``: the report is written, and the drag-refresh work-precision numbers show the real
+property of the approximation — the error against an independent solve_ivp reference (eq. 1 with f continuous) falls
+at first order as the refresh interval shrinks — rather than the code agreeing with itself.
+
+The quick bench takes a minute or two: most of it is the cold start, which compiles every kernel in a fresh process
+with an empty numba cache.
+"""
+
+import argparse
+import json
+
+import pytest
+
+from puffviz import bench
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    parser = argparse.ArgumentParser()
+    bench.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["bench", "--quick", "--out", str(out)])
+    assert args.func(args) == 0
+    return out
+
+
+def test_report_and_plots_are_written(report):
+    text = (report / "report.md").read_text()
+    for section in ("Copper without collisions", "Drag refresh"):
+        assert section in text
+    for png in ("copper-timing.png", "drag-refresh-work-precision.png"):
+        data = (report / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        assert f"]({png})" in text
+    results = json.loads((report / "results.json").read_text())
+    assert results["quick"] is True
+    copper = results["sections"]["copper"]
+    assert copper["eddies"] > 0 and copper["samples"] == 833
+    # a cold start with an empty cache compiles; it must cost more than the warm run it precedes
+    cold = copper["cold_empty_cache"][0]
+    assert cold["build_s"] + cold["advance_s"] > copper["warm"]["default"]["total"]["median"]
+
+
+def test_drag_refresh_error_falls_at_first_order(report):
+    results = json.loads((report / "results.json").read_text())["sections"]["drag-refresh"]
+    assert set(results["species"]) == set(bench.SNYDER_LUMLEY)
+    for name, s in results["species"].items():
+        assert s["same_fluid_velocity"], name
+        rows = s["rows"]
+        assert rows[0]["interval_s"] is None
+        # shrinking h never makes it worse; once h is shorter than the eddy lifetime it makes it strictly better
+        for a, b in zip(rows, rows[1:]):
+            for key in ("max_dx", "rms_dx", "max_dv", "rms_dv"):
+                assert b[key] <= a[key] * (1 + 1e-9), (name, key, a["setting"], b["setting"])
+        shorter = [r for r in rows[1:] if r["interval_s"] < 0.5 * results["eddy_lifetime"]]
+        assert len(shorter) >= 2, name
+        for a, b in zip(shorter, shorter[1:]):
+            ratio = a["interval_s"] / b["interval_s"]
+            for key in ("max_dx", "max_dv"):
+                # first order: the error falls by about the factor h falls by
+                assert 0.6 * ratio < a[key] / b[key] < 1.6 * ratio, (name, key, a["setting"], b["setting"])
+        # the finest setting is far more accurate than the paper's choice, and far above the reference's own error
+        assert rows[-1]["max_dv"] < 0.25 * rows[0]["max_dv"], name
+        assert s["reference_floor_dv"] < 1e-3 * rows[-1]["max_dv"], name
+        assert s["reference_floor_dx"] < 1e-3 * rows[-1]["max_dx"], name
+        # the refreshes it costs are the ones the interval asks for
+        assert rows[0]["refreshes_per_particle"] == 0
+        assert rows[-1]["refreshes_per_particle"] > rows[-2]["refreshes_per_particle"] > 0
+
+
+def test_unknown_section_is_a_clear_error(tmp_path):
+    parser = argparse.ArgumentParser()
+    bench.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["bench", "--quick", "--out", str(tmp_path), "--sections", "copper,nonsense"])
+    with pytest.raises(Exception, match="--sections.*nonsense"):
+        args.func(args)
