@@ -1,0 +1,360 @@
+"""The paper's figures (Avila & Rodríguez-Meza 2004) from loaded run statistics, with matplotlib (Agg, no pyplot).
+
+The functions take :class:`puffviz.results.RunResults` (from :func:`puffviz.results.load_results` or
+:func:`puffviz.results.from_simulation`), never engine internals, and return a ``matplotlib.figure.Figure``; save it
+with :func:`save_figure`. Styles follow the paper: Copper dotted line and (x), Glass dashed and (o), Corn pollen
+dash-dot and (+), Hollow glass solid and (*). A first results set is drawn as lines; an optional second set
+(``compare``, e.g. the same scenes with collisions) as symbols, which gives the paper's Fig. 2 from the same
+function as Fig. 1, and Figs. 3-4 from :func:`fig_r11`.
+
+Units on the axes: t in ms, <X²> in cm², <u_p²> in cm²/s².
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import textwrap
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from .paths import REFERENCE
+
+SL_FILE = "snyder_lumley_hollow_glass_dispersion.csv"
+
+# paper styles, by species name (lower case)
+STYLES = {
+    "copper": dict(color="#b35806", linestyle=":", marker="x"),
+    "glass": dict(color="#1b7837", linestyle="--", marker="o"),
+    "corn pollen": dict(color="#762a83", linestyle="-.", marker="+"),
+    "hollow glass": dict(color="#2166ac", linestyle="-", marker="*"),
+}
+_OTHER_STYLES = [dict(color=c, linestyle=ls, marker=m) for c, ls, m in
+                 [("#4d4d4d", (0, (5, 1, 1, 1, 1, 1)), "s"), ("#d6604d", (0, (1, 3)), "^"),
+                  ("#35978f", (0, (7, 2)), "v"), ("#8c510a", (0, (3, 1, 1, 1)), "D")]]
+# paper's order in the captions: heaviest first
+PAPER_ORDER = ["copper", "glass", "corn pollen", "hollow glass"]
+
+CM2 = 1e4   # m² -> cm²
+MS = 1e3    # s -> ms
+
+
+def style_for(name: str, k: int = 0) -> dict:
+    """Colour, line style and marker of a species (the paper's for its four particles)."""
+    return dict(STYLES.get(name.lower(), _OTHER_STYLES[k % len(_OTHER_STYLES)]))
+
+
+# ---------------------------------------------------------------------- reference data
+@dataclasses.dataclass(frozen=True)
+class ReferencePoints:
+    """Measured <X²>(t): t (s) since the data's time origin, x2 (m²).
+
+    origin_y_over_m: the station y/M from which the data's time (and displacement) is counted; None means the
+    release. The figure places the points at t + (time at which the hollow-glass puff passes that station).
+    """
+    t: np.ndarray
+    x2: np.ndarray
+    origin_y_over_m: float | None = None
+    origin_note: str = ""
+    label: str = "Snyder & Lumley (1971), hollow glass"
+
+
+def calibration_time_origin(path=None):
+    """(y/M or None, note): the time origin of the S&L points chosen by the flow calibration, read defensively.
+
+    Looks in engine/flow_calibration.json for a key naming the time origin (``time_origin_y_over_m``,
+    ``y_ref_over_m``, ...; see ``_ORIGIN_KEYS``) at the top level or up to two tables down; a missing file or key, or
+    an implausible value, gives (None, reason), which means "count the points' time from the release".
+    """
+    if path is None:
+        import engine
+        path = Path(engine.__file__).with_name("flow_calibration.json")
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError:
+        return None, f"there is no flow calibration file (engine/{path.name})"
+    except ValueError:
+        return None, f"engine/{path.name} is not valid JSON"
+    found = _find_origin(data)
+    if found is None:
+        return None, f"engine/{path.name} records none"
+    key, value = found
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+            and 0.0 <= value <= 200.0:
+        return float(value), f"from the flow calibration, engine/{path.name} {key} = {value:g}"
+    return None, f"engine/{path.name} {key} = {value!r} is not a y/M value"
+
+
+# keys that may name the S&L points' time origin (a y/M), most specific first; never the decay law's xi0
+_ORIGIN_KEYS = ("time_origin_y_over_m", "y_ref_over_m", "data_time_origin_y_over_m", "reference_station_y_over_m",
+                "origin_station_y_over_m", "time_origin")
+
+
+def _find_origin(data, depth=0):
+    """(key path, value) of the first time-origin key in a JSON object (searched two tables deep), else None."""
+    if not isinstance(data, dict) or depth > 2:
+        return None
+    for key in _ORIGIN_KEYS:
+        if key in data:
+            value = data[key]
+            if isinstance(value, dict):
+                inner = _find_origin(value, depth + 1)
+                if inner is not None:
+                    return f"{key}.{inner[0]}", inner[1]
+                for sub in ("y_over_m", "value"):
+                    if sub in value:
+                        return f"{key}.{sub}", value[sub]
+                continue
+            return key, value
+    for key, value in data.items():
+        if isinstance(value, dict):
+            inner = _find_origin(value, depth + 1)
+            if inner is not None:
+                return f"{key}.{inner[0]}", inner[1]
+    return None
+
+
+def load_sl_points(path=None, origin_y_over_m="calibration") -> ReferencePoints | None:
+    """The Snyder & Lumley hollow-glass points (assets/reference), or None when the file is not there.
+
+    ``origin_y_over_m``: "calibration" (read it from the flow calibration), None (time since release) or a y/M.
+    """
+    path = Path(path) if path is not None else REFERENCE / SL_FILE
+    if not path.exists():
+        return None
+    with open(path, newline="") as fh:
+        rows = [r for r in csv.reader(line for line in fh if not line.lstrip().startswith("#")) if r]
+    header, body = [h.strip() for h in rows[0]], rows[1:]
+    col = {h: j for j, h in enumerate(header)}
+    if "t_ms" not in col or "x2_cm2" not in col:
+        raise ValueError(f"{path}: expected columns t_ms and x2_cm2, got {header}")
+    t = np.array([float(r[col["t_ms"]]) for r in body]) / MS
+    x2 = np.array([float(r[col["x2_cm2"]]) for r in body]) / CM2
+    if origin_y_over_m == "calibration":
+        origin, note = calibration_time_origin()
+    elif origin_y_over_m is None:
+        origin, note = None, "the caller chose the release"
+    else:
+        origin, note = float(origin_y_over_m), "chosen by the caller"
+    return ReferencePoints(t=t, x2=x2, origin_y_over_m=origin, origin_note=note)
+
+
+def _passage_time(results, y_over_m: float, species: int = 0) -> float:
+    """Time (s) at which the mean height of ``species`` reaches y/M (linear interpolation), NaN if never."""
+    st = results.statistics
+    h = st.mean_height[:, species] / results.grid_mesh
+    if len(h) == 0 or h[-1] < y_over_m:
+        return math.nan
+    if h[0] >= y_over_m:
+        return float(st.time[0])
+    k = int(np.argmax(h >= y_over_m))
+    return float(np.interp(y_over_m, h[k - 1:k + 1], st.time[k - 1:k + 1]))
+
+
+def _place_points(points: ReferencePoints, runs) -> tuple:
+    """(t (s) on the figure's time-since-release axis, caption text)."""
+    if points.origin_y_over_m is None:
+        return points.t, (f"S&L points plotted against time since release: their time origin is not recorded with "
+                          f"the data, and {points.origin_note}.")
+    # the hollow-glass run (or the first one) sets when the puff passes the origin station
+    ref = None
+    for results, s in runs:
+        if results.species_names[s].lower() == "hollow glass":
+            ref = (results, s)
+            break
+    if ref is None and runs:
+        ref = runs[0]
+    release = float(ref[0].statistics.mean_height[0, ref[1]] / ref[0].grid_mesh) if ref else math.nan
+    if ref is None or not points.origin_y_over_m > release:
+        return points.t, (f"S&L points plotted against time since release (time origin y/M = "
+                          f"{points.origin_y_over_m:g}, {points.origin_note}).")
+    t0 = _passage_time(ref[0], points.origin_y_over_m, ref[1])
+    return points.t + t0, (f"S&L points shifted by {t0 * MS:.0f} ms, when the {ref[0].species_names[ref[1]]} puff "
+                           f"passes their time origin y/M = {points.origin_y_over_m:g} ({points.origin_note}); "
+                           f"their displacement is counted from there.")
+
+
+# ---------------------------------------------------------------------- figures
+def _runs(results_by_scene) -> list:
+    """[(RunResults, species index, label)] in the paper's order (heaviest first), then the rest."""
+    items = list(results_by_scene.items()) if isinstance(results_by_scene, dict) else \
+        [(r.scene, r) for r in results_by_scene]
+    runs = [(r, s) for _, r in items for s in range(len(r.species_names))]
+    names = [r.species_names[s].lower() for r, s in runs]
+
+    def order(k):
+        return (PAPER_ORDER.index(names[k]) if names[k] in PAPER_ORDER else len(PAPER_ORDER), k)
+
+    repeated = {n for n in names if names.count(n) > 1}
+    out = []
+    for k in sorted(range(len(runs)), key=order):
+        r, s = runs[k]
+        label = r.species_names[s]
+        label = label[:1].upper() + label[1:]
+        if names[k] in repeated:
+            label = f"{label} ({r.scene})"
+        out.append((r, s, label))
+    return out
+
+
+def _symbols(ax, t, y, style, n_marks=25, label=None):
+    """Every few samples as the paper's symbol (the with-collisions convention)."""
+    step = max(1, len(t) // n_marks)
+    ax.plot(t[::step], y[::step], linestyle="none", marker=style["marker"], color=style["color"],
+            markersize=5, markerfacecolor="none", label=label)
+
+
+def fig_dispersion(results_by_scene, sl_points: ReferencePoints | None = None, compare=None,
+                   title: str | None = None, caption: str | None = None, yscale: str = "linear") -> Figure:
+    """Paper Fig. 1 (lines; ``compare`` None) or Fig. 2 (``compare``: a second results set, drawn as symbols).
+
+    results_by_scene: {scene name: RunResults} (or a list of RunResults); every species of every run is drawn.
+    (a) <X²> (cm²) against t (ms), with the S&L points when given; (b) <u_p²> (cm²/s²) against t (ms).
+    The caption (below the axes) says what the lines and symbols are and which time origin the points use; it is
+    also kept as ``fig.puffviz_caption``. ``yscale="log"`` makes the light and heavy particles readable together
+    (their <X²> differ by orders of magnitude); the t = 0 samples (zero) are then left out.
+    """
+    if yscale not in ("linear", "log"):
+        raise ValueError(f"fig_dispersion: yscale must be 'linear' or 'log', got {yscale!r}")
+    runs = _runs(results_by_scene)
+    if not runs:
+        raise ValueError("fig_dispersion: no results to plot")
+    fig = Figure(figsize=(11, 5.4), layout="constrained")
+    # a bottom row for the legend and the caption: below the panels they never hide a curve
+    grid = fig.add_gridspec(2, 2, height_ratios=[1.0, 0.17])
+    ax_x, ax_u = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])
+    ax_key = fig.add_subplot(grid[1, :])
+    ax_key.set_axis_off()
+    for k, (r, s, label) in enumerate(runs):
+        st = r.statistics
+        style = style_for(r.species_names[s], k)
+        line = dict(color=style["color"], linestyle=style["linestyle"], linewidth=1.8)
+        ax_x.plot(st.time * MS, st.lateral_dispersion[:, s] * CM2, label=label, **line)
+        ax_u.plot(st.time * MS, st.lateral_velocity_variance[:, s] * CM2, label=label, **line)
+    notes = []
+    if compare is not None:
+        for k, (r, s, label) in enumerate(_runs(compare)):
+            st = r.statistics
+            style = style_for(r.species_names[s], k)
+            _symbols(ax_x, st.time * MS, st.lateral_dispersion[:, s] * CM2, style)
+            _symbols(ax_u, st.time * MS, st.lateral_velocity_variance[:, s] * CM2, style)
+        notes.append(f"Lines: {_describe(runs)}; symbols: {_describe(_runs(compare))}.")
+    else:
+        notes.append(f"Lines: {_describe(runs)}.")
+    if sl_points is not None:
+        t_pts, note = _place_points(sl_points, [(r, s) for r, s, _ in runs])
+        ax_x.plot(t_pts * MS, sl_points.x2 * CM2, linestyle="none", marker="*", markersize=9, color="black",
+                  label=sl_points.label)
+        notes.append(note)
+    ax_x.set(xlabel="t (ms)", ylabel=r"$\langle X^2 \rangle$ (cm$^2$)", title=r"(a) lateral dispersion")
+    ax_u.set(xlabel="t (ms)", ylabel=r"$\langle u_p^2 \rangle$ (cm$^2$/s$^2$)",
+             title=r"(b) lateral velocity variance")
+    for ax in (ax_x, ax_u):
+        ax.set_xlim(left=0)
+        if yscale == "log":
+            # four decades below the largest value: the first instants after release (X² ~ t⁴) would squash the rest
+            top = max((np.nanmax(line.get_ydata()) for line in ax.get_lines() if len(line.get_ydata())), default=1.0)
+            ax.set_yscale("log", nonpositive="mask")
+            ax.set_ylim(bottom=top * 1e-4, top=top * 2.0)
+        else:
+            ax.set_ylim(bottom=0)
+        ax.grid(True, alpha=0.3)
+    handles, labels = ax_x.get_legend_handles_labels()
+    if compare is not None:  # each species' line with its symbol (the with/without convention of Fig. 2)
+        handles = [Line2D([], [], color=h.get_color(), linestyle=h.get_linestyle(), linewidth=h.get_linewidth(),
+                          marker=style_for(r.species_names[s], k)["marker"], markerfacecolor="none")
+                   for k, (h, (r, s, _)) in enumerate(zip(handles, runs))] + handles[len(runs):]
+    ax_key.legend(handles, labels, loc="upper center", ncol=min(5, len(labels)), fontsize=9, frameon=False,
+                  borderaxespad=0.0)
+    if title:
+        fig.suptitle(title)
+    text = caption if caption is not None else " ".join(notes)
+    if text:
+        _caption(ax_key, text)
+    fig.puffviz_caption = text
+    return fig
+
+
+def _caption(ax, text: str, fontsize: float = 8.5) -> None:
+    """Text at the bottom of the (axis-less) axes ``ax``, wrapped to the figure's width."""
+    chars = int(ax.figure.get_figwidth() * 72 / (0.52 * fontsize))  # ~half an em per character
+    ax.text(0.5, 0.0, "\n".join(textwrap.wrap(text, chars)), transform=ax.transAxes, ha="center", va="bottom",
+            fontsize=fontsize)
+
+
+def _describe(runs) -> str:
+    """'12,800 particles, seed 0, without collisions' (the common description of a results set)."""
+    parts = set()
+    for r, _, _ in runs:
+        coll = "with collisions" if r.collisions_enabled else "without collisions"
+        n = r.summary.get("particles")
+        parts.add((f"{n:,} particles" if isinstance(n, int) else "?", coll))
+    return "; ".join(f"{n}, {c}" for n, c in sorted(parts))
+
+
+def fig_r11(results, compare=None, species=None, title: str | None = None) -> Figure:
+    """Paper Figs. 3-4: R11 against lag (ms) at each station (one panel each, y/M = 41, 73, 171).
+
+    results: one RunResults (lines); compare: the same scene another way, e.g. with collisions (symbols).
+    species: a name or index to draw (default: every species of the run). Stations whose lag window has no data
+    yet are labelled so.
+    """
+    st = results.statistics
+    names = results.species_names
+    if species is None:
+        which = list(range(len(names)))
+    else:
+        which = [names.index(species) if isinstance(species, str) else int(species)]
+    n_st = len(st.station_y_over_m)
+    if n_st == 0:
+        raise ValueError("fig_r11: the run has no stations")
+    fig = Figure(figsize=(4.0 * n_st, 4.0), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, n_st, sharey=True))
+    for i, ax in enumerate(axes):
+        y = st.station_y_over_m[i]
+        any_data = False
+        for k, s in enumerate(which):
+            style = style_for(names[s], k)
+            r = st.r11[i, :, s]
+            if np.any(np.isfinite(r)):
+                any_data = True
+            ax.plot(st.lag * MS, r, color=style["color"], linestyle=style["linestyle"], linewidth=1.8,
+                    label=f"{names[s]}, {'with' if results.collisions_enabled else 'without'} collisions")
+            if compare is not None:
+                cs = compare.statistics
+                c = compare.species_names.index(names[s]) if names[s] in compare.species_names else s
+                _symbols(ax, cs.lag * MS, cs.r11[i, :, c], style,
+                         label=f"{names[s]}, {'with' if compare.collisions_enabled else 'without'} collisions")
+        if not any_data:
+            ax.text(0.5, 0.5, "no data: station not reached", transform=ax.transAxes, ha="center", color="gray")
+        t_s = st.station_time[i]
+        when = f", t$_s$ = {t_s * MS:.0f} ms" if np.isfinite(t_s) else ""
+        ax.set(xlabel=r"$\Delta t$ (ms)", title=f"y/M = {y:g}{when}")
+        ax.axhline(0.0, color="gray", linewidth=0.6)
+        ax.set_xlim(0, st.lag[-1] * MS if len(st.lag) else 1)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel(r"$R_{11}(\Delta t)$")
+    axes[0].legend(loc="upper right", fontsize=8, frameon=False)
+    total = results.summary.get("collisions_total")
+    if title is None:
+        title = f"{results.summary.get('title') or results.scene}: lateral velocity autocorrelation"
+        if compare is not None and compare.collisions_enabled:
+            title += f" (binary collisions: {compare.summary.get('collisions_total', 0):,})"
+        elif results.collisions_enabled and total is not None:
+            title += f" (binary collisions: {total:,})"
+    fig.suptitle(title)
+    return fig
+
+
+def save_figure(fig: Figure, path, dpi: int = 150) -> Path:
+    """Write ``fig`` (PNG, or by the suffix) and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)  # the constrained layout already fits everything (bbox "tight" would undo it)
+    return path

@@ -1,0 +1,177 @@
+"""The command line: ``puffviz run`` writes sane statistics that match an in-process run; bad flags exit 2.
+
+The numbers the files hold are checked against things that are not the CLI: an identical run through the public
+API (``Scene.build`` + one ``advance``, whereas the CLI advances in 10 ms chunks), the release height of the scene,
+and the puff's rise at the mean flow minus the terminal settling speed from the independent solver in conftest.
+"""
+
+import io
+import json
+
+import numpy as np
+import pytest
+
+from conftest import reference_terminal_velocity
+from puffviz.cli import collisions_available, main
+from puffviz.progress import Progress, format_duration
+from puffviz.results import RESULT_FILES, load_results, read_csv
+from puffviz.scenes import load_scene
+
+PARTICLES = 300
+
+
+@pytest.fixture(scope="module")
+def copper_run(tmp_path_factory):
+    """``puffviz run --scene copper --particles 300 --no-collisions --out DIR``: (exit code, DIR, stdout, stderr)."""
+    out = tmp_path_factory.mktemp("run-copper")
+    capture = pytest.MonkeyPatch()
+    stdout, stderr = io.StringIO(), io.StringIO()
+    capture.setattr("sys.stdout", stdout)
+    capture.setattr("sys.stderr", stderr)
+    try:
+        code = main(["run", "--scene", "copper", "--particles", str(PARTICLES), "--no-collisions", "--out", str(out)])
+    finally:
+        capture.undo()
+    return code, out, stdout.getvalue(), stderr.getvalue()
+
+
+@pytest.fixture(scope="module")
+def reference_statistics():
+    """The same run through the public API, advanced in one call."""
+    scene = load_scene("copper").with_changes(particles=PARTICLES, collisions=False)
+    sim = scene.build()
+    sim.advance(scene.end_time())
+    return scene, sim.statistics()
+
+
+def test_run_writes_every_file(copper_run):
+    code, out, stdout, stderr = copper_run
+    assert code == 0, stderr
+    for name in RESULT_FILES + ("dispersion.png", "r11.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    # the summary on screen: wall time, samples, station passages, final <X²> in cm², collisions
+    for text in ("wall time", "samples", "stations y/M 41 / 73 / 171", "<X²> =", "cm²", "collisions"):
+        assert text in stdout, (text, stdout)
+    assert "Traceback" not in stderr
+
+
+def test_saved_dispersion_is_sane(copper_run):
+    _, out, _, _ = copper_run
+    csv = read_csv(out / "dispersion.csv")
+    t, x2, up2 = csv["time_s"], csv["X2_m2_copper"], csv["up2_m2_s2_copper"]
+    height = csv["mean_height_y_over_m_copper"]
+    assert t[0] == 0.0 and np.allclose(np.diff(t), 1e-3)
+    assert x2[0] == 0.0 and up2[0] == 0.0           # released at rest laterally, from the release point
+    assert np.all(x2 >= 0) and np.all(up2 >= 0)
+    assert x2[-1] > x2[len(x2) // 2] > x2[10] > 0   # the puff spreads
+    assert height[0] == pytest.approx(20.0, abs=1e-9)  # released at y/M = 20 (DESIGN.md section 2)
+    # the puff rises at the mean flow minus the settling speed (turbulence adds no mean vertical velocity)
+    v_t = reference_terminal_velocity(46.5e-6, 8900.0)
+    expected = 20.0 + (6.55 - v_t) * t[-1] / 0.0254
+    assert height[-1] == pytest.approx(expected, rel=0.01)
+
+
+def test_saved_files_match_an_in_process_run(copper_run, reference_statistics):
+    _, out, _, _ = copper_run
+    scene, st = reference_statistics
+    csv = read_csv(out / "dispersion.csv")
+    np.testing.assert_array_equal(csv["time_s"], st.time)
+    np.testing.assert_allclose(csv["X2_m2_copper"], st.lateral_dispersion[:, 0], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(csv["up2_m2_s2_copper"], st.lateral_velocity_variance[:, 0], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(csv["mean_height_y_over_m_copper"], st.mean_height[:, 0] / 0.0254, rtol=1e-12)
+
+    r11 = read_csv(out / "r11.csv")
+    np.testing.assert_allclose(r11["lag_s"], st.lag)
+    for i, y in enumerate((41, 73, 171)):
+        np.testing.assert_allclose(r11[f"R11_y{y}_copper"], st.r11[i, :, 0], rtol=1e-12, equal_nan=True)
+
+    loaded = load_results(out)
+    for field in st._fields:
+        np.testing.assert_allclose(getattr(loaded.statistics, field), getattr(st, field), rtol=1e-12,
+                                   equal_nan=True, err_msg=field)
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scene"] == "copper" and summary["seed"] == scene.seed == 0
+    assert summary["particles"] == PARTICLES and summary["species"] == ["copper"]
+    assert summary["samples"] == len(st.time)
+    assert summary["collisions_enabled"] is False and summary["collisions_total"] == 0
+    assert summary["wall_time_s"] > 0
+    np.testing.assert_allclose(summary["station_time_s"], st.station_time)
+    assert summary["stations_y_over_m"] == [41.0, 73.0, 171.0]
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["run", "--scene", "no-such-scene"], "--scene"),
+    (["run", "--scene", "copper", "--particles", "0"], "--particles"),
+    (["run", "--scene", "copper", "--particles", "-5"], "--particles"),
+    (["run", "--scene", "copper", "--particles", "many"], "--particles"),
+    (["run", "--scene", "copper", "--seed", "-1"], "--seed"),
+    (["run", "--particles", "10"], "--scene"),
+    (["figures", "--out", "OUT", "--particles", "0"], "--particles"),
+    (["figures"], "--out"),
+])
+def test_bad_flags_exit_2_naming_the_flag(argv, flag, tmp_path, capsys):
+    argv = [str(tmp_path) if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert flag in err
+    assert len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err
+
+
+def test_unwritable_out_dir_exits_2(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    assert main(["run", "--scene", "copper", "--particles", "10", "--no-collisions",
+                 "--out", str(blocker / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.mark.skipif(collisions_available(), reason="the engine has collisions")
+def test_collisions_flag_without_collisions_in_the_engine(tmp_path, capsys):
+    assert main(["run", "--scene", "copper", "--particles", "10", "--collisions", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--collisions" in err and len(err.strip().splitlines()) == 1
+
+
+def test_default_collisions_follow_the_scene(tmp_path, capsys):
+    """Without the flag, collisions are as the scene file says (on), or off with a note while the engine lacks them."""
+    assert load_scene("copper").params.collisions is True
+    assert main(["run", "--scene", "copper", "--particles", "20", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["collisions_enabled"] is collisions_available()
+    if not collisions_available():
+        assert "--no-collisions" in capsys.readouterr().err
+
+
+def test_help_exits_0(capsys):
+    assert main(["run", "--help"]) == 0
+    assert "--collisions" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------- progress bar
+def test_progress_is_quiet_off_a_terminal():
+    stream = io.StringIO()
+    with Progress(total=2.0, label="copper", stream=stream) as bar:
+        for t in (0.5, 1.0, 2.0):
+            bar.update(t)
+    assert stream.getvalue().count("\n") == 1 and stream.getvalue().startswith("copper: done in ")
+
+
+def test_progress_on_a_terminal_shows_bar_and_estimate():
+    stream = io.StringIO()
+    bar = Progress(total=4.0, label="x", stream=stream, live=True, min_interval=0.0)
+    bar.start -= 2.0  # pretend 2 s have passed
+    bar.update(1.0)
+    line = stream.getvalue()
+    assert line.startswith("\rx [") and "25%" in line and "elapsed" in line
+    assert bar.remaining() == pytest.approx(3 * bar.elapsed, rel=1e-3)  # a quarter done: three quarters left
+    bar.close(ok=False)
+    assert "stopped at 25%" in stream.getvalue()
+
+
+def test_format_duration():
+    assert format_duration(0.4213) == "0.42 s"
+    assert format_duration(75) == "1 min 15 s"
+    assert format_duration(float("nan")) == "?"
