@@ -2,7 +2,7 @@
 
 The numbers the files hold are checked against things that are not the CLI: an identical run through the public
 API (``Scene.build`` + one ``advance``, whereas the CLI advances in 10 ms chunks), the release height of the scene,
-and the puff's rise at the mean flow minus the terminal settling speed from the independent solver in conftest.
+and the puff's rise at the mean flow minus the terminal settling speed, solved here from the force balance.
 """
 
 import io
@@ -10,14 +10,21 @@ import json
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
-from conftest import reference_terminal_velocity
 from puffviz.cli import collisions_available, main
 from puffviz.progress import Progress, format_duration
 from puffviz.results import RESULT_FILES, load_results, read_csv
 from puffviz.scenes import load_scene
 
 PARTICLES = 300
+
+
+def settling_speed(d, rho_p, rho=1.205, nu=14.93e-6, g=9.81):
+    """Terminal speed (m/s) from weight - buoyancy = 3 pi mu d v (1 + 0.15 Re^0.687), solved with brentq."""
+    weight = np.pi / 6 * d ** 3 * (rho_p - rho) * g
+    return brentq(lambda v: 3 * np.pi * rho * nu * d * v * (1 + 0.15 * (v * d / nu) ** 0.687) - weight,
+                  0.0, weight / (3 * np.pi * rho * nu * d), xtol=1e-14)
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +73,7 @@ def test_saved_dispersion_is_sane(copper_run):
     assert x2[-1] > x2[len(x2) // 2] > x2[10] > 0   # the puff spreads
     assert height[0] == pytest.approx(20.0, abs=1e-9)  # released at y/M = 20 (DESIGN.md section 2)
     # the puff rises at the mean flow minus the settling speed (turbulence adds no mean vertical velocity)
-    v_t = reference_terminal_velocity(46.5e-6, 8900.0)
+    v_t = settling_speed(46.5e-6, 8900.0)  # about 48.4 cm/s
     expected = 20.0 + (6.55 - v_t) * t[-1] / 0.0254
     assert height[-1] == pytest.approx(expected, rel=0.01)
 
