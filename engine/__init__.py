@@ -7,8 +7,12 @@ numpy and numba only. Public contract::
     sim.advance(t_end); snap = sim.snapshot(); stats = sim.statistics(); log = sim.collision_log()
 """
 
-from .motion import terminal_velocity
-from .params import Params
-from .simulation import Simulation, Snapshot, Statistics
+from ._cache import configure as _configure_cache
+
+_configure_cache()  # before any kernel module is imported
+
+from .motion import terminal_velocity  # noqa: E402
+from .params import Params  # noqa: E402
+from .simulation import Simulation, Snapshot, Statistics  # noqa: E402
 
 __all__ = ["Params", "Simulation", "Snapshot", "Statistics", "terminal_velocity"]

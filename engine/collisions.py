@@ -1,0 +1,668 @@
+"""Four-way coupling: exact hard-sphere collisions, processed in exact time order with the particles' own events.
+
+Order of operations in one block [t0, t1) (t1 - t0 <= Params.collision_block, blocks end on sample times):
+
+1. Evaluate every trajectory at t0 (positions p, velocities) and the block frame velocity W (the mean velocity:
+   collisions depend only on relative motion, and the puff as a whole rises at several m/s).
+2. Give each particle a reserve r_i >= max |x_i(t) - p_i - W (t - t0)| over the block along its current trajectory
+   (closed-form bound of the exponential solution).
+3. Sort the particles into a cell grid (periodic where the domain is) and list the candidate pairs:
+   |p_j - p_i| <= r_i + r_j + sigma_ij (minimum image). Any pair that can touch in the block is a candidate.
+4. Predict the first contact in [t0, t1) of every candidate pair (engine/contact.py), queue those found and the
+   particles' own events (eddy changes, drag refreshes) before t1 in one binary heap keyed by time.
+5. Pop events in time order; an event is valid only if the trajectory versions (stamps) it was predicted from are
+   unchanged. A collision applies the impulse; an own event draws the new eddy. Then only the particles it touched
+   are re-predicted against their candidates. If a new trajectory could leave the particle's reserve, the reserve
+   grows and the particle's candidates are searched again, so no pair can be missed.
+
+Events at exactly t1 belong to the next block.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from .contact import _image, contact_time, resolve
+from .kernels import own_event, sample_pass
+from .kernels_snapshot import evaluate_all_serial
+from .motion import move_to, set_drag
+
+# counters
+C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS = range(9)
+N_COUNTERS = 9
+COUNTER_NAMES = ("collisions", "own_events", "predictions", "root_iterations", "root_failures", "reserve_requeries",
+                 "blocks", "non_approaching_contacts", "candidate_pairs")
+
+KIND_COLLISION = 0
+KIND_OWN = 1
+
+
+# ---------------------------------------------------------------------------- event heap
+@nb.njit(cache=True)
+def _heap_push(ht, hk, ha, hb, hsa, hsb, n, t, kind, a, b, sa, sb):
+    if n == ht.shape[0]:
+        size = 2 * n
+        ht2 = np.empty(size)
+        hk2 = np.empty(size, np.int64)
+        ha2 = np.empty(size, np.int64)
+        hb2 = np.empty(size, np.int64)
+        hsa2 = np.empty(size, np.int64)
+        hsb2 = np.empty(size, np.int64)
+        ht2[:n] = ht
+        hk2[:n] = hk
+        ha2[:n] = ha
+        hb2[:n] = hb
+        hsa2[:n] = hsa
+        hsb2[:n] = hsb
+        ht, hk, ha, hb, hsa, hsb = ht2, hk2, ha2, hb2, hsa2, hsb2
+    pos = n
+    while pos > 0:
+        parent = (pos - 1) >> 1
+        if ht[parent] <= t:
+            break
+        ht[pos] = ht[parent]
+        hk[pos] = hk[parent]
+        ha[pos] = ha[parent]
+        hb[pos] = hb[parent]
+        hsa[pos] = hsa[parent]
+        hsb[pos] = hsb[parent]
+        pos = parent
+    ht[pos] = t
+    hk[pos] = kind
+    ha[pos] = a
+    hb[pos] = b
+    hsa[pos] = sa
+    hsb[pos] = sb
+    return ht, hk, ha, hb, hsa, hsb, n + 1
+
+
+@nb.njit(cache=True)
+def _heap_pop(ht, hk, ha, hb, hsa, hsb, n):
+    """Remove the root (caller has read it). Returns the new size."""
+    n -= 1
+    if n == 0:
+        return 0
+    t = ht[n]
+    kind = hk[n]
+    a = ha[n]
+    b = hb[n]
+    sa = hsa[n]
+    sb = hsb[n]
+    pos = 0
+    while True:
+        child = 2 * pos + 1
+        if child >= n:
+            break
+        if child + 1 < n and ht[child + 1] < ht[child]:
+            child += 1
+        if ht[child] >= t:
+            break
+        ht[pos] = ht[child]
+        hk[pos] = hk[child]
+        ha[pos] = ha[child]
+        hb[pos] = hb[child]
+        hsa[pos] = hsa[child]
+        hsb[pos] = hsb[child]
+        pos = child
+    ht[pos] = t
+    hk[pos] = kind
+    ha[pos] = a
+    hb[pos] = b
+    hsa[pos] = sa
+    hsb[pos] = sb
+    return n
+
+
+# ---------------------------------------------------------------------------- reserves
+@nb.njit(cache=True, inline="always")
+def _travel_bound(state, i, t, w0, w1, w2, span, ballistic):
+    """Upper bound of |x_i(t+s) - x_i(t) - W s| for 0 <= s <= span along i's current trajectory (re-based or not)."""
+    s = t - state.t0[i]
+    if ballistic:
+        dv2 = 0.0
+        acc2 = 0.0
+        for c in range(3):
+            v = state.v0[i, c] + state.a[i, c] * s
+            w = w0 if c == 0 else (w1 if c == 1 else w2)
+            dv2 += (v - w) ** 2
+            acc2 += state.a[i, c] ** 2
+        return math.sqrt(dv2) * span + 0.5 * math.sqrt(acc2) * span * span
+    tau = state.tau[i]
+    decay = math.exp(-s / tau)
+    dv2 = 0.0
+    slip2 = 0.0
+    for c in range(3):
+        a = state.a[i, c]
+        v = a + (state.v0[i, c] - a) * decay
+        w = w0 if c == 0 else (w1 if c == 1 else w2)
+        dv2 += (v - w) ** 2
+        slip2 += (a - v) ** 2
+    # x - x(t) - W s = (v - W) s + (a - v)(s - tau (1 - e^(-s/tau))), both terms monotone in s
+    lag = span + tau * math.expm1(-span / tau)
+    return math.sqrt(dv2) * span + math.sqrt(slip2) * max(lag, 0.0)
+
+
+# ---------------------------------------------------------------------------- the block
+@nb.njit(cache=True, inline="always")
+def _cell_index(p, lo, inv, n, period):
+    if period > 0.0:
+        q = p - period * math.floor(p / period)
+        k = int(q * inv)
+    else:
+        k = int((p - lo) * inv)
+    if k >= n:
+        k = n - 1
+    if k < 0:
+        k = 0
+    return k
+
+
+@nb.njit(cache=True, inline="always")
+def _is_candidate(state, p, reserve, periods, i, j):
+    d2 = 0.0
+    for c in range(3):
+        d = _image(p[j, c] - p[i, c], periods[c])
+        d2 += d * d
+    cut = 0.5 * (state.diameter[i] + state.diameter[j]) + reserve[i] + reserve[j]
+    return d2 <= cut * cut
+
+
+@nb.njit(cache=True)
+def _grow_pairs(pi, pj, n):
+    if n < pi.shape[0]:
+        return pi, pj
+    pi2 = np.empty(2 * n + 1024, np.int64)
+    pj2 = np.empty(2 * n + 1024, np.int64)
+    pi2[:n] = pi[:n]
+    pj2[:n] = pj[:n]
+    return pi2, pj2
+
+
+@nb.njit(cache=True)
+def _wrap(c, n, periodic):
+    """Cell coordinate c in a dimension of n cells: wrapped if periodic, -1 if outside."""
+    if periodic:
+        return c % n
+    if c < 0 or c >= n:
+        return -1
+    return c
+
+
+@nb.njit(cache=True)
+def _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells, skip_near,
+              skip_lower_fast, pi, pj, n_pairs):
+    """Candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
+
+    skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
+    skip_lower_fast: record a pair of two fast particles from the lower index only.
+    """
+    cx0 = cell_xyz[i, 0]
+    cy0 = cell_xyz[i, 1]
+    cz0 = cell_xyz[i, 2]
+    mx = min(reach_cells[0], ncell[0])
+    my = min(reach_cells[1], ncell[1])
+    mz = min(reach_cells[2], ncell[2])
+    for ox in range(-mx, mx + 1):
+        if periods[0] > 0.0 and 2 * mx + 1 > ncell[0] and ox + mx >= ncell[0]:
+            break
+        cx = _wrap(cx0 + ox, ncell[0], periods[0] > 0.0) if not (periods[0] > 0.0 and 2 * mx + 1 > ncell[0]) \
+            else ox + mx
+        if cx < 0:
+            continue
+        for oy in range(-my, my + 1):
+            if periods[1] > 0.0 and 2 * my + 1 > ncell[1] and oy + my >= ncell[1]:
+                break
+            cy = _wrap(cy0 + oy, ncell[1], periods[1] > 0.0) if not (periods[1] > 0.0 and 2 * my + 1 > ncell[1]) \
+                else oy + my
+            if cy < 0:
+                continue
+            for oz in range(-mz, mz + 1):
+                if periods[2] > 0.0 and 2 * mz + 1 > ncell[2] and oz + mz >= ncell[2]:
+                    break
+                cz = _wrap(cz0 + oz, ncell[2], periods[2] > 0.0) if not (periods[2] > 0.0 and 2 * mz + 1 > ncell[2]) \
+                    else oz + mz
+                if cz < 0:
+                    continue
+                if skip_near:
+                    near = True
+                    for c, cc, c0 in ((0, cx, cx0), (1, cy, cy0), (2, cz, cz0)):
+                        dd = abs(cc - c0)
+                        if periods[c] > 0.0:
+                            dd = min(dd, ncell[c] - dd)
+                        if dd > 1:
+                            near = False
+                    if near:
+                        continue
+                cell = (cx * ncell[1] + cy) * ncell[2] + cz
+                for q in range(cell_start[cell], cell_start[cell + 1]):
+                    j = cell_items[q]
+                    if j == i:
+                        continue
+                    if skip_lower_fast and fast[j] and j < i:
+                        continue
+                    if not _is_candidate(state, p, reserve, periods, i, j):
+                        continue
+                    pi, pj = _grow_pairs(pi, pj, n_pairs)
+                    pi[n_pairs] = i
+                    pj[n_pairs] = j
+                    n_pairs += 1
+    return pi, pj, n_pairs
+
+
+@nb.njit(cache=True)
+def _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
+    for q in range(nb_start[i], nb_start[i + 1]):
+        if nb_list[q] == j:
+            return True
+    q = ov_head[i]
+    while q >= 0:
+        if ov_val[q] == j:
+            return True
+        q = ov_next[q]
+    return False
+
+
+@nb.njit(cache=True)
+def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
+    if ov_n == ov_next.shape[0]:
+        nn = np.empty(2 * ov_n + 256, np.int64)
+        nv = np.empty(2 * ov_n + 256, np.int64)
+        nn[:ov_n] = ov_next[:ov_n]
+        nv[:ov_n] = ov_val[:ov_n]
+        ov_next, ov_val = nn, nv
+    ov_val[ov_n] = j
+    ov_next[ov_n] = ov_head[i]
+    ov_head[i] = ov_n
+    return ov_next, ov_val, ov_n + 1
+
+
+@nb.njit(cache=True)
+def _predict_into(state, phys, i, j, t, t1, counters, heap):
+    ht, hk, ha, hb, hsa, hsb, hn = heap
+    tc, its = contact_time(state, i, j, t, t1, phys)
+    counters[C_PREDICTIONS] += 1
+    if its < 0:
+        counters[C_ROOT_FAILURES] += 1
+    else:
+        counters[C_ITERATIONS] += its
+    if tc < t1:
+        ht, hk, ha, hb, hsa, hsb, hn = _heap_push(ht, hk, ha, hb, hsa, hsb, hn, tc, KIND_COLLISION, i, j,
+                                                  state.stamp[i], state.stamp[j])
+    return ht, hk, ha, hb, hsa, hsb, hn
+
+
+@nb.njit(cache=True)
+def _own_into(state, i, t1, heap):
+    ht, hk, ha, hb, hsa, hsb, hn = heap
+    t_own = min(state.t_eddy[i], state.t_refresh[i])
+    if t_own < t1:
+        ht, hk, ha, hb, hsa, hsb, hn = _heap_push(ht, hk, ha, hb, hsa, hsb, hn, t_own, KIND_OWN, i, -1,
+                                                  state.stamp[i], 0)
+    return ht, hk, ha, hb, hsa, hsb, hn
+
+
+@nb.njit(cache=True)
+def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
+    """Process every event in [t0, t1). Returns (log arrays, log length, status).
+
+    status 0: done; -2: the block is too long for the periodic box (call again with a shorter one);
+    <= -3: particle -3 - status met undefined turbulence.
+    """
+    n = state.t0.shape[0]
+    ballistic = phys.ballistic
+    periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
+    p, vel = evaluate_all_serial(state, phys, t0)
+    w0 = vel[:, 0].mean()
+    w1 = vel[:, 1].mean()
+    w2 = vel[:, 2].mean()
+    span = t1 - t0
+    reserve = np.empty(n)
+    fast = np.zeros(n, np.bool_)
+    r_sum = 0.0
+    r_max = 0.0
+    d_max = 0.0
+    for i in range(n):
+        r = 1.02 * _travel_bound(state, i, t0, w0, w1, w2, span, ballistic) + 1e-12 * state.diameter[i]
+        reserve[i] = r
+        r_sum += r
+        r_max = max(r_max, r)
+        d_max = max(d_max, state.diameter[i])
+    for c in range(3):
+        if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
+            return log_t, log_i, log_j, n_log, -2
+    counters[C_BLOCKS] += 1
+    r_cell = min(r_max, 3.0 * r_sum / n)
+    for i in range(n):
+        fast[i] = reserve[i] > r_cell
+    # the grid: cells at least d_max + 2 r_cell wide; a periodic dimension with fewer than 3 cells is one cell
+    cell = d_max + 2.0 * r_cell
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for c in range(3):
+        lo[c] = p[:, c].min()
+        hi[c] = p[:, c].max()
+    ncell = np.empty(3, np.int64)
+    inv = np.empty(3)
+    while True:
+        for c in range(3):
+            if periods[c] > 0.0:
+                ncell[c] = int(periods[c] / cell)
+                if ncell[c] < 3:
+                    ncell[c] = 1
+                inv[c] = ncell[c] / periods[c]
+            else:
+                ncell[c] = int((hi[c] - lo[c]) / cell) + 1
+                inv[c] = 1.0 / cell
+        total = ncell[0] * ncell[1] * ncell[2]
+        if total <= 4 * n + 64:
+            break
+        cell *= 1.2
+    cell_xyz = np.empty((n, 3), np.int64)
+    cell_start = np.zeros(total + 1, np.int64)
+    for i in range(n):
+        for c in range(3):
+            cell_xyz[i, c] = _cell_index(p[i, c], lo[c], inv[c], ncell[c], periods[c])
+        k = (cell_xyz[i, 0] * ncell[1] + cell_xyz[i, 1]) * ncell[2] + cell_xyz[i, 2]
+        cell_start[k + 1] += 1
+    for k in range(total):
+        cell_start[k + 1] += cell_start[k]
+    fill = cell_start[:-1].copy()
+    cell_items = np.empty(n, np.int64)
+    for i in range(n):
+        k = (cell_xyz[i, 0] * ncell[1] + cell_xyz[i, 1]) * ncell[2] + cell_xyz[i, 2]
+        cell_items[fill[k]] = i
+        fill[k] += 1
+    # particles in cell order, positions wrapped into the periodic box: contiguous memory for the pair sweep
+    sp = np.empty((n, 3))
+    sr = np.empty(n)     # radius + reserve
+    for q in range(n):
+        i = cell_items[q]
+        for c in range(3):
+            x = p[i, c]
+            if periods[c] > 0.0:
+                x -= periods[c] * math.floor(x / periods[c])
+            sp[q, c] = x
+        sr[q] = 0.5 * state.diameter[i] + reserve[i]
+    half = np.empty(3)
+    for c in range(3):
+        half[c] = 0.5 * periods[c]
+    # half stencil over the dimensions that have more than one cell (or are open)
+    stencil = np.zeros((13, 3), np.int64)
+    n_st = 0
+    for ox in range(-1, 2):
+        for oy in range(-1, 2):
+            for oz in range(-1, 2):
+                if ox < 0 or (ox == 0 and oy < 0) or (ox == 0 and oy == 0 and oz <= 0):
+                    continue
+                if (ox != 0 and periods[0] > 0.0 and ncell[0] == 1) or \
+                        (oy != 0 and periods[1] > 0.0 and ncell[1] == 1) or \
+                        (oz != 0 and periods[2] > 0.0 and ncell[2] == 1):
+                    continue
+                stencil[n_st, 0] = ox
+                stencil[n_st, 1] = oy
+                stencil[n_st, 2] = oz
+                n_st += 1
+    pi = np.empty(2 * n + 1024, np.int64)
+    pj = np.empty(2 * n + 1024, np.int64)
+    n_pairs = 0
+    ny_nz = ncell[1] * ncell[2]
+    for k in range(total):
+        a0 = cell_start[k]
+        a1 = cell_start[k + 1]
+        if a0 == a1:
+            continue
+        cz0 = k % ncell[2]
+        cy0 = (k // ncell[2]) % ncell[1]
+        cx0 = k // ny_nz
+        for s_ in range(-1, n_st):
+            if s_ < 0:
+                b0 = a0
+                b1 = a1
+            else:
+                cx = cx0 + stencil[s_, 0]
+                cy = cy0 + stencil[s_, 1]
+                cz = cz0 + stencil[s_, 2]
+                if cx < 0 or cx >= ncell[0]:
+                    if periods[0] == 0.0:
+                        continue
+                    cx = cx + ncell[0] if cx < 0 else cx - ncell[0]
+                if cy < 0 or cy >= ncell[1]:
+                    if periods[1] == 0.0:
+                        continue
+                    cy = cy + ncell[1] if cy < 0 else cy - ncell[1]
+                if cz < 0 or cz >= ncell[2]:
+                    if periods[2] == 0.0:
+                        continue
+                    cz = cz + ncell[2] if cz < 0 else cz - ncell[2]
+                k2 = (cx * ncell[1] + cy) * ncell[2] + cz
+                b0 = cell_start[k2]
+                b1 = cell_start[k2 + 1]
+                if b0 == b1:
+                    continue
+            for qa in range(a0, a1):
+                xa = sp[qa, 0]
+                ya = sp[qa, 1]
+                za = sp[qa, 2]
+                ra = sr[qa]
+                for qb in range(a0 + (qa - a0) + 1 if s_ < 0 else b0, b1):
+                    cut = ra + sr[qb]
+                    dy = sp[qb, 1] - ya
+                    if periods[1] > 0.0:
+                        if dy > half[1]:
+                            dy -= periods[1]
+                        elif dy < -half[1]:
+                            dy += periods[1]
+                    if dy > cut or dy < -cut:
+                        continue
+                    dx = sp[qb, 0] - xa
+                    if periods[0] > 0.0:
+                        if dx > half[0]:
+                            dx -= periods[0]
+                        elif dx < -half[0]:
+                            dx += periods[0]
+                    dz = sp[qb, 2] - za
+                    if periods[2] > 0.0:
+                        if dz > half[2]:
+                            dz -= periods[2]
+                        elif dz < -half[2]:
+                            dz += periods[2]
+                    if dx * dx + dy * dy + dz * dz <= cut * cut:
+                        pi, pj = _grow_pairs(pi, pj, n_pairs)
+                        pi[n_pairs] = cell_items[qa]
+                        pj[n_pairs] = cell_items[qb]
+                        n_pairs += 1
+    # fast particles: partners further than one cell away
+    reach_cells = np.empty(3, np.int64)
+    for i in range(n):
+        if not fast[i]:
+            continue
+        reach = d_max + reserve[i] + r_max
+        for c in range(3):
+            reach_cells[c] = int(math.ceil(reach * inv[c]))
+        pi, pj, n_pairs = _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i,
+                                    reach_cells, True, True, pi, pj, n_pairs)
+    counters[C_PAIRS] += n_pairs
+    # candidate lists (CSR, both directions) plus an overflow list for partners found later in the block
+    nb_start = np.zeros(n + 1, np.int64)
+    for q in range(n_pairs):
+        nb_start[pi[q] + 1] += 1
+        nb_start[pj[q] + 1] += 1
+    for i in range(n):
+        nb_start[i + 1] += nb_start[i]
+    nb_fill = nb_start[:-1].copy()
+    nb_list = np.empty(2 * n_pairs, np.int64)
+    for q in range(n_pairs):
+        nb_list[nb_fill[pi[q]]] = pj[q]
+        nb_fill[pi[q]] += 1
+        nb_list[nb_fill[pj[q]]] = pi[q]
+        nb_fill[pj[q]] += 1
+    ov_head = np.full(n, -1, np.int64)
+    ov_next = np.empty(256, np.int64)
+    ov_val = np.empty(256, np.int64)
+    ov_n = 0
+    # initial predictions and own events
+    heap = (np.empty(1024), np.empty(1024, np.int64), np.empty(1024, np.int64), np.empty(1024, np.int64),
+            np.empty(1024, np.int64), np.empty(1024, np.int64), 0)
+    for q in range(n_pairs):
+        heap = _predict_into(state, phys, pi[q], pj[q], t0, t1, counters, heap)
+    for i in range(n):
+        heap = _own_into(state, i, t1, heap)
+    ht, hk, ha, hb, hsa, hsb, hn = heap
+    # the event loop
+    touched = np.empty(2, np.int64)
+    while hn > 0:
+        t = ht[0]
+        kind = hk[0]
+        a = ha[0]
+        b = hb[0]
+        sa = hsa[0]
+        sb = hsb[0]
+        hn = _heap_pop(ht, hk, ha, hb, hsa, hsb, hn)
+        if state.stamp[a] != sa:
+            continue
+        if kind == KIND_OWN:
+            if not own_event(state, a, t, phys):
+                return log_t, log_i, log_j, n_log, -3 - a
+            counters[C_OWN] += 1
+            touched[0] = a
+            n_touched = 1
+        else:
+            if state.stamp[b] != sb:
+                continue
+            move_to(state, a, t, ballistic)
+            move_to(state, b, t, ballistic)
+            gn = resolve(state, a, b, t, phys)
+            if not gn > 0.0:
+                counters[C_SKIPPED] += 1
+                continue
+            counters[C_COLLISIONS] += 1
+            state.collision_count[a] += 1
+            state.collision_count[b] += 1
+            for q in (a, b):
+                set_drag(state, q, phys.drag_mode, phys.nu)
+                state.t_refresh[q] = t + phys.refresh
+                state.stamp[q] += 1
+            if phys.record:
+                if n_log == log_t.shape[0]:
+                    size2 = 2 * n_log + 1024
+                    lt = np.empty(size2)
+                    li = np.empty(size2, np.int64)
+                    lj = np.empty(size2, np.int64)
+                    lt[:n_log] = log_t[:n_log]
+                    li[:n_log] = log_i[:n_log]
+                    lj[:n_log] = log_j[:n_log]
+                    log_t, log_i, log_j = lt, li, lj
+                log_t[n_log] = t
+                log_i[n_log] = min(a, b)
+                log_j[n_log] = max(a, b)
+                n_log += 1
+            touched[0] = a
+            touched[1] = b
+            n_touched = 2
+        # a new trajectory may travel further than the reserve the candidates were found with
+        for q in range(n_touched):
+            i = touched[q]
+            off2 = 0.0
+            for c in range(3):
+                w = w0 if c == 0 else (w1 if c == 1 else w2)
+                off2 += (state.x0[i, c] - p[i, c] - w * (t - t0)) ** 2   # x0 is at time t (re-based)
+            need = math.sqrt(off2) + _travel_bound(state, i, t, w0, w1, w2, t1 - t, ballistic)
+            if need > reserve[i]:
+                reserve[i] = 1.5 * need
+                fast[i] = True
+                r_max = max(r_max, reserve[i])
+                counters[C_REQUERIES] += 1
+                reach = d_max + reserve[i] + r_max
+                for c in range(3):
+                    reach_cells[c] = int(math.ceil(reach * inv[c]))
+                m0 = n_pairs
+                pi, pj, n_pairs = _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start,
+                                            cell_items, i, reach_cells, False, False, pi, pj, n_pairs)
+                for q2 in range(m0, n_pairs):
+                    j = pj[q2]
+                    if not _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
+                        ov_next, ov_val, ov_n = _ov_add(ov_head, ov_next, ov_val, ov_n, i, j)
+                        ov_next, ov_val, ov_n = _ov_add(ov_head, ov_next, ov_val, ov_n, j, i)
+                n_pairs = m0
+        heap = (ht, hk, ha, hb, hsa, hsb, hn)
+        for q in range(n_touched):
+            i = touched[q]
+            other = touched[0] if q == 1 else -1
+            for r in range(nb_start[i], nb_start[i + 1]):
+                j = nb_list[r]
+                if j != other:
+                    heap = _predict_into(state, phys, i, j, t, t1, counters, heap)
+            r = ov_head[i]
+            while r >= 0:
+                j = ov_val[r]
+                if j != other:
+                    heap = _predict_into(state, phys, i, j, t, t1, counters, heap)
+                r = ov_next[r]
+            heap = _own_into(state, i, t1, heap)
+        ht, hk, ha, hb, hsa, hsb, hn = heap
+    return log_t, log_i, log_j, n_log, 0
+
+
+@nb.njit(cache=True)
+def run_colliding(state, phys, obs, k, t, t_end, dt_sample, block, counters, log_t, log_i, log_j, n_log):
+    """Advance colliding particles from t to t_end, sampling at every k * dt_sample <= t_end.
+
+    Returns (next sample index, log arrays, log length, status); status <= -3 names a bad particle (-3 - index).
+    """
+    n_samples = obs.times.shape[0]
+    while True:
+        if k < n_samples and k * dt_sample <= t_end and k * dt_sample <= t:
+            sample_pass(state, phys, obs, k, k * dt_sample, False)
+            obs.collisions[k] = counters[C_COLLISIONS]
+            k += 1
+            continue
+        t_stop = t_end
+        if k < n_samples and k * dt_sample < t_stop:
+            t_stop = k * dt_sample
+        if not t < t_stop:
+            return k, log_t, log_i, log_j, n_log, 0
+        span = block
+        while True:
+            t1 = min(t + span, t_stop)
+            log_t, log_i, log_j, n_log, status = run_block(state, phys, t, t1, counters, log_t, log_i, log_j,
+                                                           n_log)
+            if status != -2:
+                break
+            span = 0.5 * (t1 - t)   # too long for the periodic box: the reserves must stay well below a period
+        if status < 0:
+            return k, log_t, log_i, log_j, n_log, status
+        t = t1
+
+
+class Collider:
+    """The Python side of the collision engine: counters, the collision log, the block loop."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.counters = np.zeros(N_COUNTERS, np.int64)
+        self.log_t = np.zeros(1024)
+        self.log_i = np.zeros(1024, np.int64)
+        self.log_j = np.zeros(1024, np.int64)
+        self.n_log = 0
+
+    def run(self, k, t_end):
+        sim = self.sim
+        k, self.log_t, self.log_i, self.log_j, self.n_log, status = run_colliding(
+            sim._state, sim._phys, sim._obs, k, sim._time, t_end, sim.params.sample_interval,
+            sim.params.collision_block, self.counters, self.log_t, self.log_i, self.log_j, self.n_log)
+        if status < 0:
+            raise RuntimeError(sim._undefined_turbulence(-3 - status))
+        return k
+
+    def log(self):
+        out = np.zeros(self.n_log, dtype=[("time", "f8"), ("i", "i8"), ("j", "i8")])
+        out["time"] = self.log_t[:self.n_log]
+        out["i"] = self.log_i[:self.n_log]
+        out["j"] = self.log_j[:self.n_log]
+        return out
+
+    def counter_dict(self):
+        return {name: int(v) for name, v in zip(COUNTER_NAMES, self.counters)}

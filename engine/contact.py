@@ -1,0 +1,218 @@
+"""Pair kernels: the contact time of two spheres along their exact trajectories, and the rough-sphere impulse.
+
+Contact time. With Dx(t) = x_j(t) - x_i(t) (minimum periodic image) and sigma = r_i + r_j, the overlap function
+f(t) = |Dx|² - sigma² has f'' = 2 (|Dv|² + Dx . Da), and over a window every term is bounded: each particle's
+velocity is a + b e^(-s/tau), so |Dv| <= |Da_term| + |b_i| E_i + |b_j| E_j and |Da| <= |b_i| E_i/tau_i + |b_j| E_j/tau_j
+with E the decay factor at the window's start. From any time t with f > 0, the quadratic lower bound
+f + f' h - F2 h²/2 (F2 = 2 max|Dx| max|Da| >= -f'', since |Dv|² >= 0) has its first root at h* = (f' + sqrt(f'² + 2 F2 f)) / F2, and f has no root before t + h*
+(Bannerman, Strobl, Formella & Poeschel 2014, "Stable algorithm for event detection in event-driven particle
+dynamics"). Stepping by h* (with the bound re-evaluated at each step) therefore cannot skip an earlier root;
+it converges onto the first root like Newton's method from the safe side, and past a near miss it accelerates
+geometrically. States that are already touching or overlapping follow the same paper's rules: approaching
+(f' < 0) collides at once; receding waits until it stops receding (f' >= 0 can only turn negative after f'/F2).
+
+Impulse (paper eqs. 4-6, DESIGN.md section 1), n the unit vector from i to j at contact, m* the reduced mass,
+g = (v_i - v_j) + (r_i w_i + r_j w_j) x n the contact-point relative velocity:
+    J = -(1 + e) m* (g.n) n - (1 + beta) (2/7) m* g_t
+    v_i += J/m_i, v_j -= J/m_j, w_i += r_i (n x J)/I_i, w_j += r_j (n x J)/I_j,   I = (2/5) m r²
+beta = +1 reverses the slip (the paper's perfectly rough spheres), -1 leaves it (smooth), 0 stops it (sticking).
+"""
+
+import math
+
+import numba as nb
+
+# contact is declared when the gap is below GAP_TOLERANCE * sigma (1e-10: far below any physical scale, far above
+# the round-off of positions of order 1 m carried in double precision)
+GAP_TOLERANCE = 1e-10
+MAX_ITERATIONS = 100000
+
+
+@nb.njit(cache=True, inline="always")
+def _image(d, period):
+    if period > 0.0:
+        return d - period * math.floor(d / period + 0.5)
+    return d
+
+
+@nb.njit(cache=True)
+def pair_state(state, i, j, t, phys):
+    """(f, f', F2, |Dx|) of pair (i, j) at time t; F2 bounds |f''| from t to the end of the window ``phys``-free.
+
+    Also returns the pieces needed for the bound: the relative-velocity bound Vb and acceleration bound Ab.
+    """
+    si = t - state.t0[i]
+    sj = t - state.t0[j]
+    ballistic = phys.ballistic
+    if ballistic:
+        ei = 1.0
+        ej = 1.0
+        emi = 0.0
+        emj = 0.0
+    else:
+        emi = -math.expm1(-si / state.tau[i])
+        emj = -math.expm1(-sj / state.tau[j])
+        ei = 1.0 - emi
+        ej = 1.0 - emj
+    dx2 = 0.0
+    dxdv = 0.0
+    dv2 = 0.0
+    da2 = 0.0
+    bi2 = 0.0
+    bj2 = 0.0
+    for c in range(3):
+        x0i = state.x0[i, c]
+        v0i = state.v0[i, c]
+        ai = state.a[i, c]
+        x0j = state.x0[j, c]
+        v0j = state.v0[j, c]
+        aj = state.a[j, c]
+        if ballistic:
+            xi = x0i + v0i * si + 0.5 * ai * si * si
+            vi = v0i + ai * si
+            xj = x0j + v0j * sj + 0.5 * aj * sj * sj
+            vj = v0j + aj * sj
+            dacc = aj - ai
+            da2 += dacc * dacc
+        else:
+            bi = v0i - ai
+            bj = v0j - aj
+            xi = x0i + ai * si + bi * state.tau[i] * emi
+            vi = ai + bi * ei
+            xj = x0j + aj * sj + bj * state.tau[j] * emj
+            vj = aj + bj * ej
+            da = aj - ai
+            da2 += da * da
+            bi2 += bi * bi
+            bj2 += bj * bj
+        d = xj - xi
+        if c == 1:
+            d = _image(d, phys.vertical_period)
+        else:
+            d = _image(d, phys.lateral_period)
+        dv = vj - vi
+        dx2 += d * d
+        dxdv += d * dv
+        dv2 += dv * dv
+    return dx2, dxdv, dv2, da2, bi2, bj2, ei, ej
+
+
+@nb.njit(cache=True)
+def contact_time(state, i, j, t_start, t_end, phys):
+    """First time in [t_start, t_end) at which spheres i and j come into contact while approaching; inf if none.
+
+    Returns (time, iterations). A pair already touching or overlapping and approaching at t_start returns t_start.
+    """
+    sigma = 0.5 * (state.diameter[i] + state.diameter[j])
+    sigma2 = sigma * sigma
+    f_tol = 2.0 * GAP_TOLERANCE * sigma2
+    ti = state.tau[i]
+    tj = state.tau[j]
+    t = t_start
+    for it in range(MAX_ITERATIONS):
+        dx2, dxdv, dv2, da2, bi2, bj2, ei, ej = pair_state(state, i, j, t, phys)
+        f = dx2 - sigma2
+        fp = 2.0 * dxdv
+        remaining = t_end - t
+        # bound on |f''| from t to t_end
+        if phys.ballistic:
+            vb = math.sqrt(dv2) + math.sqrt(da2) * remaining
+            ab = math.sqrt(da2)
+        else:
+            bi = math.sqrt(bi2) * ei
+            bj = math.sqrt(bj2) * ej
+            vb = math.sqrt(da2) + bi + bj
+            ab = bi / ti + bj / tj
+        xb = math.sqrt(dx2) + vb * remaining
+        # f'' = 2 (|Dv|² + Dx.Da) >= -2 |Dx| |Da| >= -F2: only the negative side limits a safe step
+        f2 = 2.0 * xb * ab
+        if f <= f_tol:
+            if fp < 0.0:
+                return t, it          # touching (within tolerance) and approaching: contact now
+            if f <= 0.0:
+                # overlapping but not approaching: f' stays >= 0 for at least f'/F2
+                h = fp / f2 if f2 > 0.0 else math.inf
+                h = max(h, 1e-12 * remaining + 1e-300)
+            else:
+                # inside the tolerance band, not approaching: the same rule
+                h = fp / f2 if f2 > 0.0 else math.inf
+                h = max(h, 1e-12 * remaining + 1e-300)
+        else:
+            if f2 > 0.0:
+                h = (fp + math.sqrt(fp * fp + 2.0 * f2 * f)) / f2
+            elif fp < 0.0:
+                h = f / -fp
+            else:
+                return math.inf, it
+        if not h < remaining:
+            return math.inf, it
+        t += h
+    return math.inf, -1
+
+
+@nb.njit(cache=True)
+def resolve(state, i, j, t, phys):
+    """Apply the collision impulse to pair (i, j), both re-based at time t. Returns the normal approach speed g.n.
+
+    A pair that is not approaching (g.n <= 0) is left unchanged and the (non-positive) value is returned.
+    """
+    n0 = 0.0
+    n1 = 0.0
+    n2 = 0.0
+    norm2 = 0.0
+    d = [0.0, 0.0, 0.0]
+    for c in range(3):
+        dc = state.x0[j, c] - state.x0[i, c]
+        dc = _image(dc, phys.vertical_period if c == 1 else phys.lateral_period)
+        d[c] = dc
+        norm2 += dc * dc
+    norm = math.sqrt(norm2)
+    n0 = d[0] / norm
+    n1 = d[1] / norm
+    n2 = d[2] / norm
+    ri = 0.5 * state.diameter[i]
+    rj = 0.5 * state.diameter[j]
+    mi = state.mass[i]
+    mj = state.mass[j]
+    # contact-point relative velocity g = (v_i - v_j) + (r_i w_i + r_j w_j) x n
+    wx = ri * state.omega[i, 0] + rj * state.omega[j, 0]
+    wy = ri * state.omega[i, 1] + rj * state.omega[j, 1]
+    wz = ri * state.omega[i, 2] + rj * state.omega[j, 2]
+    g0 = state.v0[i, 0] - state.v0[j, 0] + (wy * n2 - wz * n1)
+    g1 = state.v0[i, 1] - state.v0[j, 1] + (wz * n0 - wx * n2)
+    g2 = state.v0[i, 2] - state.v0[j, 2] + (wx * n1 - wy * n0)
+    # normal approach speed of the centres (rotation does not move the centres along n)
+    gn = g0 * n0 + g1 * n1 + g2 * n2
+    if not gn > 0.0:
+        return gn
+    e = phys.restitution if gn > phys.inelastic_threshold else 1.0
+    beta = phys.tangential_restitution
+    mstar = mi * mj / (mi + mj)
+    gt0 = g0 - gn * n0
+    gt1 = g1 - gn * n1
+    gt2 = g2 - gn * n2
+    cn = -(1.0 + e) * mstar * gn
+    ct = -(1.0 + beta) * (2.0 / 7.0) * mstar if phys.rotation else 0.0
+    j0 = cn * n0 + ct * gt0
+    j1 = cn * n1 + ct * gt1
+    j2 = cn * n2 + ct * gt2
+    state.v0[i, 0] += j0 / mi
+    state.v0[i, 1] += j1 / mi
+    state.v0[i, 2] += j2 / mi
+    state.v0[j, 0] -= j0 / mj
+    state.v0[j, 1] -= j1 / mj
+    state.v0[j, 2] -= j2 / mj
+    if phys.rotation:
+        # n x J
+        c0 = n1 * j2 - n2 * j1
+        c1 = n2 * j0 - n0 * j2
+        c2 = n0 * j1 - n1 * j0
+        ii = 0.4 * mi * ri * ri
+        ij = 0.4 * mj * rj * rj
+        state.omega[i, 0] += ri * c0 / ii
+        state.omega[i, 1] += ri * c1 / ii
+        state.omega[i, 2] += ri * c2 / ii
+        state.omega[j, 0] += rj * c0 / ij
+        state.omega[j, 1] += rj * c1 / ij
+        state.omega[j, 2] += rj * c2 / ij
+    return gn
