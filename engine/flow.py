@@ -16,6 +16,9 @@ import numba as nb
 import numpy as np
 
 
+ORIGIN_TOLERANCE = 1e-6  # y/M - xi0 below which the decaying turbulence counts as undefined (see turbulence_at)
+
+
 def flow_tuple(params):
     """Pack the flow constants of ``params`` for the kernels."""
     return np.array([
@@ -38,7 +41,10 @@ def turbulence_at(flow, y):
     """(lateral variance m²/s², streamwise variance m²/s², k m²/s², eps m²/s³, T_I s) at height ``y`` (m).
 
     For the decaying law, heights at or below the virtual origin have no defined turbulence: returns NaNs there
-    (the caller reports it).
+    (the caller reports it). "At" means within ORIGIN_TOLERANCE (in units of M): the eddy lifetime
+    T_I = C M (y/M - xi0) / (n |V|) shrinks in proportion to the distance from the origin, so a particle falling
+    towards it would need infinitely many ever shorter eddies to get there (a Zeno sequence: advance() never
+    returned). With the tolerance it reaches the error after a finite number of eddies.
     """
     V = flow[1]
     M = flow[2]
@@ -54,7 +60,7 @@ def turbulence_at(flow, y):
         k = var_lat_h + 0.5 * var_str_h
         return var_lat_h, var_str_h, k, (C * k / t_h if t_h > 0 else math.inf), t_h
     s = y / M - xi0
-    if not s > 0.0:
+    if not s > ORIGIN_TOLERANCE:
         return math.nan, math.nan, math.nan, math.nan, math.nan
     decay = s ** n
     var_lat = V * V / (a_lat * decay)

@@ -135,6 +135,11 @@ class Params:
             need(isinstance(getattr(self, flag), bool), flag, "True or False")
         need(not (self.turbulence and self.drag == "none"), "turbulence",
              "False when drag = 'none' (a ballistic particle feels no fluid)")
+        # frozen decaying turbulence decays in time only because the mean flow carries it past a point
+        # (eps = -V dk/dy): with V = 0, eps = 0 and T_I = C k/eps is infinite (the kernels divided by zero)
+        need(not (self.turbulence and self.turbulence_model == "decaying" and self.mean_flow == 0.0), "mean_flow",
+             "non-zero when turbulence is on with turbulence_model = 'decaying' (eps = -V dk/dy); "
+             "use turbulence_model = 'homogeneous' for turbulence without a mean flow")
         finite("restitution", 0.0, 1.0)
         finite("tangential_restitution", -1.0, 1.0)
         for field in ("lateral_period", "vertical_period", "drag_refresh_interval"):
