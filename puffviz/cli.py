@@ -123,6 +123,29 @@ def run_scene(scene, label: str | None = None, stream=None):
     return from_simulation(sim, scene, wall_time=wall)
 
 
+def dispersion_from(scene, t0: float, taus, label: str | None = None, stream=None):
+    """<X²> (m²) counted from each particle's position at ``t0`` (s), at ``t0 + taus``: how the S&L points count.
+
+    Mean over particles and both lateral components, as the engine's <X²>; ``scene`` is run again from the release
+    (the same seed gives the same trajectories).
+    """
+    import numpy as np
+    taus = np.asarray(taus, float)
+    sim = scene.build()
+    end = t0 + float(taus[-1])
+    with Progress(total=end, label=label or f"{scene.name} from t = {t0 * 1e3:.0f} ms", stream=stream) as bar:
+        for i in range(1, max(1, math.ceil(t0 / SIMULATED_CHUNK - 1e-9)) + 1):
+            sim.advance(min(t0, i * SIMULATED_CHUNK))
+            bar.update(sim.time)
+        x0 = sim.snapshot().position[:, [0, 2]]
+        x2 = np.empty(len(taus))
+        for k, tau in enumerate(taus):
+            sim.advance(t0 + tau)
+            x2[k] = np.mean((sim.snapshot().position[:, [0, 2]] - x0) ** 2)
+            bar.update(sim.time)
+    return x2
+
+
 # ---------------------------------------------------------------------- run
 def _summary_lines(results) -> list:
     st = results.statistics
@@ -160,7 +183,9 @@ def cmd_run(args) -> int:
 
 # ---------------------------------------------------------------------- figures
 def cmd_figures(args) -> int:
-    from .figures import fig_dispersion, fig_r11, load_sl_points, save_figure
+    import numpy as np
+
+    from .figures import OriginCurve, fig_dispersion, fig_r11, load_sl_points, passage_time, save_figure
     from .results import save_results
     out = writable_dir(args.out)
     results = {}
@@ -172,11 +197,25 @@ def cmd_figures(args) -> int:
     if points is None:
         print("note: the Snyder & Lumley points (assets/reference/snyder_lumley_hollow_glass_dispersion.csv) are "
               "missing; Fig. 1a is drawn without them", file=sys.stderr)
+    from_origin = None
+    hollow = results["hollow-glass"]
+    if points is not None and points.origin_y_over_m is not None \
+            and points.origin_y_over_m > hollow.statistics.mean_height[0, 0] / hollow.grid_mesh:
+        # the points count displacement from a later station: draw the model counted the same way next to them
+        t0 = passage_time(hollow, points.origin_y_over_m)
+        taus = np.linspace(0.0, 1.05 * float(points.t[-1]), 43)
+        scene = _configure(_load_scene("hollow-glass"), args.particles, args.seed, collisions=False)
+        x2 = dispersion_from(scene, t0, taus, label=f"hollow-glass from y/M {points.origin_y_over_m:.3g}")
+        from_origin = OriginCurve(t0=t0, tau=taus, x2=x2, origin_y_over_m=points.origin_y_over_m)
+        with open(out / "hollow-glass-from-origin.csv", "w") as fh:
+            fh.write(f"# hollow glass <X²> counted from each particle's position at t0 = {t0!r} s "
+                     f"(puff passes y/M = {points.origin_y_over_m!r}); tau = time since t0\n")
+            fh.write("tau_s,X2_m2\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in zip(taus, x2)))
     title = "Fig. 1: heavy particles without collisions"
-    fig = fig_dispersion(results, sl_points=points, title=title)
+    fig = fig_dispersion(results, sl_points=points, title=title, from_origin=from_origin)
     paths = [save_figure(fig, out / "fig1.png"),
-             save_figure(fig_dispersion(results, sl_points=points, title=title + " (log scale)", yscale="log"),
-                         out / "fig1-log.png")]
+             save_figure(fig_dispersion(results, sl_points=points, title=title + " (log scale)", yscale="log",
+                                        from_origin=from_origin), out / "fig1-log.png")]
     (out / "fig1.txt").write_text(fig.puffviz_caption + "\n")
     for name in ("corn-pollen", "copper"):
         paths.append(save_figure(fig_r11(results[name]), out / f"r11-{name}.png"))

@@ -64,6 +64,20 @@ class ReferencePoints:
     label: str = "Snyder & Lumley (1971), hollow glass"
 
 
+@dataclasses.dataclass(frozen=True)
+class OriginCurve:
+    """A model <X²> counted the way the reference points count it: from each particle's position at ``t0``.
+
+    t0: s since release (when the puff passes ``origin_y_over_m``); tau (s) since t0; x2 (m²) at t0 + tau.
+    species: the species name it belongs to (for its colour).
+    """
+    t0: float
+    tau: np.ndarray
+    x2: np.ndarray
+    origin_y_over_m: float
+    species: str = "hollow glass"
+
+
 def calibration_time_origin(path=None):
     """(y/M or None, note): the time origin of the S&L points chosen by the flow calibration, read defensively.
 
@@ -87,7 +101,7 @@ def calibration_time_origin(path=None):
     key, value = found
     if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
             and 0.0 <= value <= 200.0:
-        return float(value), f"from the flow calibration, engine/{path.name} {key} = {value:g}"
+        return float(value), f"flow calibration: {key} in engine/{path.name}"
     return None, f"engine/{path.name} {key} = {value!r} is not a y/M value"
 
 
@@ -145,7 +159,7 @@ def load_sl_points(path=None, origin_y_over_m="calibration") -> ReferencePoints 
     return ReferencePoints(t=t, x2=x2, origin_y_over_m=origin, origin_note=note)
 
 
-def _passage_time(results, y_over_m: float, species: int = 0) -> float:
+def passage_time(results, y_over_m: float, species: int = 0) -> float:
     """Time (s) at which the mean height of ``species`` reaches y/M (linear interpolation), NaN if never."""
     st = results.statistics
     h = st.mean_height[:, species] / results.grid_mesh
@@ -174,10 +188,10 @@ def _place_points(points: ReferencePoints, runs) -> tuple:
     if ref is None or not points.origin_y_over_m > release:
         return points.t, (f"S&L points plotted against time since release (time origin y/M = "
                           f"{points.origin_y_over_m:g}, {points.origin_note}).")
-    t0 = _passage_time(ref[0], points.origin_y_over_m, ref[1])
+    t0 = passage_time(ref[0], points.origin_y_over_m, ref[1])
     return points.t + t0, (f"S&L points shifted by {t0 * MS:.0f} ms, when the {ref[0].species_names[ref[1]]} puff "
-                           f"passes their time origin y/M = {points.origin_y_over_m:g} ({points.origin_note}); "
-                           f"their displacement is counted from there.")
+                           f"passes their time origin y/M = {points.origin_y_over_m:.3g} ({points.origin_note}); "
+                           f"they count displacement from there.")
 
 
 # ---------------------------------------------------------------------- figures
@@ -211,7 +225,8 @@ def _symbols(ax, t, y, style, n_marks=25, label=None):
 
 
 def fig_dispersion(results_by_scene, sl_points: ReferencePoints | None = None, compare=None,
-                   title: str | None = None, caption: str | None = None, yscale: str = "linear") -> Figure:
+                   title: str | None = None, caption: str | None = None, yscale: str = "linear",
+                   from_origin: OriginCurve | None = None) -> Figure:
     """Paper Fig. 1 (lines; ``compare`` None) or Fig. 2 (``compare``: a second results set, drawn as symbols).
 
     results_by_scene: {scene name: RunResults} (or a list of RunResults); every species of every run is drawn.
@@ -219,15 +234,19 @@ def fig_dispersion(results_by_scene, sl_points: ReferencePoints | None = None, c
     The caption (below the axes) says what the lines and symbols are and which time origin the points use; it is
     also kept as ``fig.puffviz_caption``. ``yscale="log"`` makes the light and heavy particles readable together
     (their <X²> differ by orders of magnitude); the t = 0 samples (zero) are then left out.
+    ``from_origin``: the model's <X²> counted from the points' time origin (thin line with dots), which is what the
+    points measure when their origin is a station after the release; the run's own lines count from the release.
     """
     if yscale not in ("linear", "log"):
         raise ValueError(f"fig_dispersion: yscale must be 'linear' or 'log', got {yscale!r}")
     runs = _runs(results_by_scene)
     if not runs:
         raise ValueError("fig_dispersion: no results to plot")
-    fig = Figure(figsize=(11, 5.4), layout="constrained")
+    n_keys = len(runs) + (sl_points is not None) + (from_origin is not None)
+    key_height = 0.3 * math.ceil(n_keys / 3) + 0.5  # inches: legend rows (3 a row) and up to 3 caption lines
+    fig = Figure(figsize=(11, 4.6 + key_height), layout="constrained")
     # a bottom row for the legend and the caption: below the panels they never hide a curve
-    grid = fig.add_gridspec(2, 2, height_ratios=[1.0, 0.17])
+    grid = fig.add_gridspec(2, 2, height_ratios=[3.6, key_height])
     ax_x, ax_u = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])
     ax_key = fig.add_subplot(grid[1, :])
     ax_key.set_axis_off()
@@ -252,6 +271,15 @@ def fig_dispersion(results_by_scene, sl_points: ReferencePoints | None = None, c
         ax_x.plot(t_pts * MS, sl_points.x2 * CM2, linestyle="none", marker="*", markersize=9, color="black",
                   label=sl_points.label)
         notes.append(note)
+    if from_origin is not None:
+        style = style_for(from_origin.species)
+        name = from_origin.species[:1].upper() + from_origin.species[1:]
+        ax_x.plot((from_origin.t0 + from_origin.tau) * MS, from_origin.x2 * CM2, color=style["color"],
+                  linestyle="-", linewidth=0.9, marker=".", markersize=4,
+                  label=f"{name}, counted from y/M = {from_origin.origin_y_over_m:.3g}")
+        notes.append(f"The thin line with dots is the model's {from_origin.species} counted the same way, from each "
+                     f"particle's position at t = {from_origin.t0 * MS:.0f} ms; the other lines count from the "
+                     f"release.")
     ax_x.set(xlabel="t (ms)", ylabel=r"$\langle X^2 \rangle$ (cm$^2$)", title=r"(a) lateral dispersion")
     ax_u.set(xlabel="t (ms)", ylabel=r"$\langle u_p^2 \rangle$ (cm$^2$/s$^2$)",
              title=r"(b) lateral velocity variance")
@@ -270,8 +298,8 @@ def fig_dispersion(results_by_scene, sl_points: ReferencePoints | None = None, c
         handles = [Line2D([], [], color=h.get_color(), linestyle=h.get_linestyle(), linewidth=h.get_linewidth(),
                           marker=style_for(r.species_names[s], k)["marker"], markerfacecolor="none")
                    for k, (h, (r, s, _)) in enumerate(zip(handles, runs))] + handles[len(runs):]
-    ax_key.legend(handles, labels, loc="upper center", ncol=min(5, len(labels)), fontsize=9, frameon=False,
-                  borderaxespad=0.0)
+    ax_key.legend(handles, labels, loc="upper center", ncol=min(3, len(labels)), fontsize=9, frameon=False,
+                  borderaxespad=0.0, columnspacing=2.5)
     if title:
         fig.suptitle(title)
     text = caption if caption is not None else " ".join(notes)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from puffviz.cli import collisions_available, main
+from puffviz.cli import collisions_available, dispersion_from, main
 from puffviz.progress import Progress, format_duration
 from puffviz.results import RESULT_FILES, load_results, read_csv
 from puffviz.scenes import load_scene
@@ -105,6 +105,15 @@ def test_saved_files_match_an_in_process_run(copper_run, reference_statistics):
     assert summary["wall_time_s"] > 0
     np.testing.assert_allclose(summary["station_time_s"], st.station_time)
     assert summary["stations_y_over_m"] == [41.0, 73.0, 171.0]
+
+
+def test_dispersion_from_release_matches_the_streaming_statistics(reference_statistics):
+    """Counted from t0 = 0 (the release), the snapshot-based <X²> is the engine's streaming <X²> at the same times."""
+    scene, st = reference_statistics
+    taus = np.array([0.0, 0.05, 0.2, 0.4])
+    x2 = dispersion_from(scene, 0.0, taus, stream=io.StringIO())
+    k = np.rint(taus / 1e-3).astype(int)
+    np.testing.assert_allclose(x2, st.lateral_dispersion[k, 0], rtol=1e-9, atol=1e-18)
 
 
 @pytest.mark.parametrize("argv, flag", [

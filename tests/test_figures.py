@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from puffviz.figures import (CM2, MS, ReferencePoints, calibration_time_origin, fig_dispersion, fig_r11,
+from puffviz.figures import (CM2, MS, OriginCurve, ReferencePoints, calibration_time_origin, fig_dispersion, fig_r11,
                              load_sl_points, save_figure, style_for)
 from puffviz.results import from_simulation, load_results, save_results
 from puffviz.scenes import load_scene
@@ -61,6 +61,13 @@ def test_points_shifted_to_the_calibrated_time_origin(runs):
     t_pass = (41 - 20) * 0.0254 / (6.55 - 0.0165)
     np.testing.assert_allclose(line.get_xdata(), (points.t + t_pass) * MS, rtol=2e-3)
     assert "y/M = 41" in fig.puffviz_caption
+    # with the model counted from the same origin next to them
+    curve = OriginCurve(t0=0.08, tau=np.array([0.0, 0.1]), x2=np.array([0.0, 2e-5]), origin_y_over_m=41.0)
+    fig = fig_dispersion(runs, sl_points=points, from_origin=curve)
+    line = [l for l in fig.axes[0].get_lines() if "counted from y/M = 41" in l.get_label()][0]
+    np.testing.assert_allclose(line.get_xdata(), [80.0, 180.0])
+    np.testing.assert_allclose(line.get_ydata(), [0.0, 0.2])
+    assert "counted the same way" in fig.puffviz_caption
 
 
 def test_fig2_style_compare_and_log_scale(runs, tmp_path):
