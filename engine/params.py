@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 from pathlib import Path
 
 _CALIBRATION_FILE = Path(__file__).with_name("flow_calibration.json")
@@ -98,7 +99,13 @@ class Params:
     lag_window: float = 0.2
 
     def __post_init__(self):
-        object.__setattr__(self, "stations", tuple(float(s) for s in self.stations))
+        # checked before conversion: float() of a bad entry would raise without naming the field, and a string
+        # such as "14" would silently become the stations (1.0, 4.0)
+        stations = self.stations
+        items = None if isinstance(stations, (str, bytes)) or not hasattr(stations, "__iter__") else list(stations)
+        if items is None or not all(isinstance(s, numbers.Real) and not isinstance(s, bool) for s in items):
+            raise ValueError(f"Params.stations = {stations!r}: must be a tuple of finite y/M values (numbers)")
+        object.__setattr__(self, "stations", tuple(float(s) for s in items))
         self.validate()
 
     # ------------------------------------------------------------------ validation
