@@ -41,56 +41,45 @@ KIND_OWN = 1
 
 
 # ---------------------------------------------------------------------------- event heap
+# A binary min-heap of event times ht (cap,) with their data hd (cap, 5): kind, a, b, stamp of a, stamp of b.
 @nb.njit(cache=True)
-def _heap_push(ht, hk, ha, hb, hsa, hsb, n, t, kind, a, b, sa, sb):
-    if n == ht.shape[0]:
-        size = 2 * n
-        ht2 = np.empty(size)
-        hk2 = np.empty(size, np.int64)
-        ha2 = np.empty(size, np.int64)
-        hb2 = np.empty(size, np.int64)
-        hsa2 = np.empty(size, np.int64)
-        hsb2 = np.empty(size, np.int64)
-        ht2[:n] = ht
-        hk2[:n] = hk
-        ha2[:n] = ha
-        hb2[:n] = hb
-        hsa2[:n] = hsa
-        hsb2[:n] = hsb
-        ht, hk, ha, hb, hsa, hsb = ht2, hk2, ha2, hb2, hsa2, hsb2
+def _heap_grow(ht, hd):
+    cap = ht.shape[0]
+    ht2 = np.empty(2 * cap)
+    hd2 = np.empty((2 * cap, 5), np.int64)
+    ht2[:cap] = ht
+    hd2[:cap] = hd
+    return ht2, hd2
+
+
+@nb.njit(cache=True, inline="always")
+def _heap_push(ht, hd, n, t, kind, a, b, sa, sb):
+    """Insert an event (capacity checked by the caller). Returns the new size."""
     pos = n
     while pos > 0:
         parent = (pos - 1) >> 1
         if ht[parent] <= t:
             break
         ht[pos] = ht[parent]
-        hk[pos] = hk[parent]
-        ha[pos] = ha[parent]
-        hb[pos] = hb[parent]
-        hsa[pos] = hsa[parent]
-        hsb[pos] = hsb[parent]
+        for c in range(5):
+            hd[pos, c] = hd[parent, c]
         pos = parent
     ht[pos] = t
-    hk[pos] = kind
-    ha[pos] = a
-    hb[pos] = b
-    hsa[pos] = sa
-    hsb[pos] = sb
-    return ht, hk, ha, hb, hsa, hsb, n + 1
+    hd[pos, 0] = kind
+    hd[pos, 1] = a
+    hd[pos, 2] = b
+    hd[pos, 3] = sa
+    hd[pos, 4] = sb
+    return n + 1
 
 
 @nb.njit(cache=True)
-def _heap_pop(ht, hk, ha, hb, hsa, hsb, n):
-    """Remove the root (caller has read it). Returns the new size."""
+def _heap_pop(ht, hd, n):
+    """Remove the root (the caller has read it). Returns the new size."""
     n -= 1
     if n == 0:
         return 0
     t = ht[n]
-    kind = hk[n]
-    a = ha[n]
-    b = hb[n]
-    sa = hsa[n]
-    sb = hsb[n]
     pos = 0
     while True:
         child = 2 * pos + 1
@@ -101,18 +90,12 @@ def _heap_pop(ht, hk, ha, hb, hsa, hsb, n):
         if ht[child] >= t:
             break
         ht[pos] = ht[child]
-        hk[pos] = hk[child]
-        ha[pos] = ha[child]
-        hb[pos] = hb[child]
-        hsa[pos] = hsa[child]
-        hsb[pos] = hsb[child]
+        for c in range(5):
+            hd[pos, c] = hd[child, c]
         pos = child
     ht[pos] = t
-    hk[pos] = kind
-    ha[pos] = a
-    hb[pos] = b
-    hsa[pos] = sa
-    hsb[pos] = sb
+    for c in range(5):
+        hd[pos, c] = hd[n, c]
     return n
 
 
@@ -172,8 +155,6 @@ def _is_candidate(state, p, reserve, periods, i, j):
 
 @nb.njit(cache=True)
 def _grow_pairs(pi, pj, n):
-    if n < pi.shape[0]:
-        return pi, pj
     pi2 = np.empty(2 * n + 1024, np.int64)
     pj2 = np.empty(2 * n + 1024, np.int64)
     pi2[:n] = pi[:n]
@@ -193,11 +174,11 @@ def _wrap(c, n, periodic):
 
 @nb.njit(cache=True)
 def _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells, skip_near,
-              skip_lower_fast, pi, pj, n_pairs):
-    """Candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
+              pi, pj, n_pairs):
+    """Slow candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
 
+    Fast partners (reserve above the cell's) are not looked for here but in the short list of fast particles.
     skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
-    skip_lower_fast: record a pair of two fast particles from the lower index only.
     """
     cx0 = cell_xyz[i, 0]
     cy0 = cell_xyz[i, 1]
@@ -241,15 +222,28 @@ def _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cel
                     j = cell_items[q]
                     if j == i:
                         continue
-                    if skip_lower_fast and fast[j] and j < i:
+                    if fast[j]:
                         continue
                     if not _is_candidate(state, p, reserve, periods, i, j):
                         continue
-                    pi, pj = _grow_pairs(pi, pj, n_pairs)
+                    if n_pairs == pi.shape[0]:
+                        pi, pj = _grow_pairs(pi, pj, n_pairs)
                     pi[n_pairs] = i
                     pj[n_pairs] = j
                     n_pairs += 1
     return pi, pj, n_pairs
+
+
+@nb.njit(cache=True, inline="always")
+def _cells_near(cell_xyz, ncell, periods, i, j):
+    """Whether particles i and j sit in the same or adjacent cells (those pairs the stencil pass checks)."""
+    for c in range(3):
+        dd = abs(cell_xyz[i, c] - cell_xyz[j, c])
+        if periods[c] > 0.0:
+            dd = min(dd, ncell[c] - dd)
+        if dd > 1:
+            return False
+    return True
 
 
 @nb.njit(cache=True)
@@ -279,9 +273,9 @@ def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
     return ov_next, ov_val, ov_n + 1
 
 
-@nb.njit(cache=True)
-def _predict_into(state, phys, i, j, t, t1, counters, heap):
-    ht, hk, ha, hb, hsa, hsb, hn = heap
+@nb.njit(cache=True, inline="always")
+def _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn):
+    """Predict pair (i, j) in [t, t1) and queue a contact found. Returns the heap size (capacity: caller)."""
     tc, its = contact_time(state, i, j, t, t1, phys)
     counters[C_PREDICTIONS] += 1
     if its < 0:
@@ -289,19 +283,16 @@ def _predict_into(state, phys, i, j, t, t1, counters, heap):
     else:
         counters[C_ITERATIONS] += its
     if tc < t1:
-        ht, hk, ha, hb, hsa, hsb, hn = _heap_push(ht, hk, ha, hb, hsa, hsb, hn, tc, KIND_COLLISION, i, j,
-                                                  state.stamp[i], state.stamp[j])
-    return ht, hk, ha, hb, hsa, hsb, hn
+        hn = _heap_push(ht, hd, hn, tc, KIND_COLLISION, i, j, state.stamp[i], state.stamp[j])
+    return hn
 
 
-@nb.njit(cache=True)
-def _own_into(state, i, t1, heap):
-    ht, hk, ha, hb, hsa, hsb, hn = heap
+@nb.njit(cache=True, inline="always")
+def _own_into(state, i, t1, ht, hd, hn):
     t_own = min(state.t_eddy[i], state.t_refresh[i])
     if t_own < t1:
-        ht, hk, ha, hb, hsa, hsb, hn = _heap_push(ht, hk, ha, hb, hsa, hsb, hn, t_own, KIND_OWN, i, -1,
-                                                  state.stamp[i], 0)
-    return ht, hk, ha, hb, hsa, hsb, hn
+        hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, state.stamp[i], 0)
+    return hn
 
 
 @nb.njit(cache=True)
@@ -470,20 +461,35 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
                         elif dz < -half[2]:
                             dz += periods[2]
                     if dx * dx + dy * dy + dz * dz <= cut * cut:
-                        pi, pj = _grow_pairs(pi, pj, n_pairs)
+                        if n_pairs == pi.shape[0]:
+                            pi, pj = _grow_pairs(pi, pj, n_pairs)
                         pi[n_pairs] = cell_items[qa]
                         pj[n_pairs] = cell_items[qb]
                         n_pairs += 1
-    # fast particles: partners further than one cell away
+    # fast particles: slow partners further than one cell away from the grid, fast partners from the fast list
     reach_cells = np.empty(3, np.int64)
+    fast_list = np.empty(n, np.int64)
+    n_fast = 0
     for i in range(n):
-        if not fast[i]:
-            continue
-        reach = d_max + reserve[i] + r_max
+        if fast[i]:
+            fast_list[n_fast] = i
+            n_fast += 1
+    for f in range(n_fast):
+        i = fast_list[f]
+        reach = d_max + reserve[i] + r_cell
         for c in range(3):
             reach_cells[c] = int(math.ceil(reach * inv[c]))
         pi, pj, n_pairs = _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i,
-                                    reach_cells, True, True, pi, pj, n_pairs)
+                                    reach_cells, True, pi, pj, n_pairs)
+        for g in range(f + 1, n_fast):
+            j = fast_list[g]
+            if _cells_near(cell_xyz, ncell, periods, i, j) or not _is_candidate(state, p, reserve, periods, i, j):
+                continue
+            if n_pairs == pi.shape[0]:
+                pi, pj = _grow_pairs(pi, pj, n_pairs)
+            pi[n_pairs] = i
+            pj[n_pairs] = j
+            n_pairs += 1
     counters[C_PAIRS] += n_pairs
     # candidate lists (CSR, both directions) plus an overflow list for partners found later in the block
     nb_start = np.zeros(n + 1, np.int64)
@@ -500,27 +506,28 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
         nb_list[nb_fill[pj[q]]] = pi[q]
         nb_fill[pj[q]] += 1
     ov_head = np.full(n, -1, np.int64)
+    n_ov = np.zeros(n, np.int64)
     ov_next = np.empty(256, np.int64)
     ov_val = np.empty(256, np.int64)
     ov_n = 0
     # initial predictions and own events
-    heap = (np.empty(1024), np.empty(1024, np.int64), np.empty(1024, np.int64), np.empty(1024, np.int64),
-            np.empty(1024, np.int64), np.empty(1024, np.int64), 0)
+    ht = np.empty(max(1024, 2 * n_pairs + n))
+    hd = np.empty((ht.shape[0], 5), np.int64)
+    hn = 0
     for q in range(n_pairs):
-        heap = _predict_into(state, phys, pi[q], pj[q], t0, t1, counters, heap)
+        hn = _predict_into(state, phys, pi[q], pj[q], t0, t1, counters, ht, hd, hn)
     for i in range(n):
-        heap = _own_into(state, i, t1, heap)
-    ht, hk, ha, hb, hsa, hsb, hn = heap
+        hn = _own_into(state, i, t1, ht, hd, hn)
     # the event loop
     touched = np.empty(2, np.int64)
     while hn > 0:
         t = ht[0]
-        kind = hk[0]
-        a = ha[0]
-        b = hb[0]
-        sa = hsa[0]
-        sb = hsb[0]
-        hn = _heap_pop(ht, hk, ha, hb, hsa, hsb, hn)
+        kind = hd[0, 0]
+        a = hd[0, 1]
+        b = hd[0, 2]
+        sa = hd[0, 3]
+        sb = hd[0, 4]
+        hn = _heap_pop(ht, hd, hn)
         if state.stamp[a] != sa:
             continue
         if kind == KIND_OWN:
@@ -572,37 +579,51 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
             need = math.sqrt(off2) + _travel_bound(state, i, t, w0, w1, w2, t1 - t, ballistic)
             if need > reserve[i]:
                 reserve[i] = 1.5 * need
-                fast[i] = True
-                r_max = max(r_max, reserve[i])
+                if not fast[i]:
+                    fast[i] = True
+                    fast_list[n_fast] = i
+                    n_fast += 1
                 counters[C_REQUERIES] += 1
-                reach = d_max + reserve[i] + r_max
+                reach = d_max + reserve[i] + r_cell
                 for c in range(3):
                     reach_cells[c] = int(math.ceil(reach * inv[c]))
                 m0 = n_pairs
                 pi, pj, n_pairs = _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start,
-                                            cell_items, i, reach_cells, False, False, pi, pj, n_pairs)
+                                            cell_items, i, reach_cells, False, pi, pj, n_pairs)
+                for f in range(n_fast):
+                    j = fast_list[f]
+                    if j != i and _is_candidate(state, p, reserve, periods, i, j):
+                        if n_pairs == pi.shape[0]:
+                            pi, pj = _grow_pairs(pi, pj, n_pairs)
+                        pi[n_pairs] = i
+                        pj[n_pairs] = j
+                        n_pairs += 1
                 for q2 in range(m0, n_pairs):
                     j = pj[q2]
                     if not _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
                         ov_next, ov_val, ov_n = _ov_add(ov_head, ov_next, ov_val, ov_n, i, j)
                         ov_next, ov_val, ov_n = _ov_add(ov_head, ov_next, ov_val, ov_n, j, i)
+                        n_ov[i] += 1
+                        n_ov[j] += 1
                 n_pairs = m0
-        heap = (ht, hk, ha, hb, hsa, hsb, hn)
         for q in range(n_touched):
             i = touched[q]
             other = touched[0] if q == 1 else -1
+            # capacity for every partner of i plus its own event
+            need_cap = hn + (nb_start[i + 1] - nb_start[i]) + n_ov[i] + 1
+            while need_cap > ht.shape[0]:
+                ht, hd = _heap_grow(ht, hd)
             for r in range(nb_start[i], nb_start[i + 1]):
                 j = nb_list[r]
                 if j != other:
-                    heap = _predict_into(state, phys, i, j, t, t1, counters, heap)
+                    hn = _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn)
             r = ov_head[i]
             while r >= 0:
                 j = ov_val[r]
                 if j != other:
-                    heap = _predict_into(state, phys, i, j, t, t1, counters, heap)
+                    hn = _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn)
                 r = ov_next[r]
-            heap = _own_into(state, i, t1, heap)
-        ht, hk, ha, hb, hsa, hsb, hn = heap
+            hn = _own_into(state, i, t1, ht, hd, hn)
     return log_t, log_i, log_j, n_log, 0
 
 
