@@ -171,9 +171,6 @@ def test_result_does_not_depend_on_the_number_of_threads():
         np.testing.assert_array_equal(getattr(results[0][1], field), getattr(results[1][1], field), err_msg=field)
 
 
-@pytest.mark.xfail(strict=True, reason="engine bug (kernels.run_independent samples while k*dt <= t_end in floating "
-                   "point, so advance(0.3) with sample_interval 0.1 stops at 0.2 because 3*0.1 > 0.3; "
-                   "Simulation.advance rounds with floor(t_end/dt + 1e-12) instead). Remove the mark when fixed.")
 @pytest.mark.parametrize("t_end, dt", [(0.3, 0.1), (0.6, 0.05)])
 def test_advance_takes_the_sample_at_its_end_time(t_end, dt):
     """advance(t) to a time on the sample grid includes the sample at t (compares with the grid k*dt itself)."""
