@@ -31,10 +31,11 @@ from .kernels_snapshot import evaluate_all_serial
 from .motion import move_to, set_drag
 
 # counters
-C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS = range(9)
-N_COUNTERS = 9
+(C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
+ C_EXCLUDED) = range(10)
+N_COUNTERS = 10
 COUNTER_NAMES = ("collisions", "own_events", "predictions", "root_iterations", "root_failures", "reserve_requeries",
-                 "blocks", "non_approaching_contacts", "candidate_pairs")
+                 "blocks", "non_approaching_contacts", "candidate_pairs", "excluded_without_prediction")
 
 KIND_COLLISION = 0
 KIND_OWN = 1
@@ -315,7 +316,9 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
     r_sum = 0.0
     r_max = 0.0
     d_max = 0.0
+    lag = np.empty(n)   # bound of |x_i(t) - p_i - v_i(t0) (t - t0)| over the block: the curvature of the path
     for i in range(n):
+        lag[i] = _travel_bound(state, i, t0, vel[i, 0], vel[i, 1], vel[i, 2], span, ballistic)
         r = 1.02 * _travel_bound(state, i, t0, w0, w1, w2, span, ballistic) + 1e-12 * state.diameter[i]
         reserve[i] = r
         r_sum += r
@@ -515,7 +518,21 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
     hd = np.empty((ht.shape[0], 5), np.int64)
     hn = 0
     for q in range(n_pairs):
-        hn = _predict_into(state, phys, pi[q], pj[q], t0, t1, counters, ht, hd, hn)
+        # cheap exclusion first: |Dx(t) - Dx(t0)| <= |Dv(t0)| (t - t0) + lag_i + lag_j along the current paths
+        i = pi[q]
+        j = pj[q]
+        d2 = 0.0
+        dv2 = 0.0
+        for c in range(3):
+            d = _image(p[j, c] - p[i, c], periods[c])
+            d2 += d * d
+            dv = vel[j, c] - vel[i, c]
+            dv2 += dv * dv
+        reach = math.sqrt(dv2) * span + 1.02 * (lag[i] + lag[j]) + 0.5 * (state.diameter[i] + state.diameter[j])
+        if d2 > reach * reach:
+            counters[C_EXCLUDED] += 1
+            continue
+        hn = _predict_into(state, phys, i, j, t0, t1, counters, ht, hd, hn)
     for i in range(n):
         hn = _own_into(state, i, t1, ht, hd, hn)
     # the event loop
