@@ -76,8 +76,10 @@ def _fmt_t(s: dict, unit: float = 1.0, digits: int = 3) -> str:
 
 
 def _table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    """A markdown table; a '|' inside a cell (as in |Δx|) is escaped so that it does not split the cell."""
+    cell = lambda c: str(c).replace("|", "\\|")
+    lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(map(cell, row)) + " |" for row in rows]
     return "\n".join(lines)
 
 
@@ -128,14 +130,16 @@ sim.advance(scene.end_time())
 t4 = time.perf_counter()
 print("BENCH-JSON " + json.dumps({"import_s": t1 - t0, "scene_s": t2 - t1, "build_s": t3 - t2,
                                   "advance_s": t4 - t3, "eddies": int(sim._state.eddy_count.sum()),
-                                  "samples": len(sim.statistics().time), "threads": numba.get_num_threads()}))
+                                  "samples": len(sim.statistics().time), "threads": numba.get_num_threads(),
+                                  "threading_layer": numba.threading_layer()}))
 """
 
 
-def _subprocess_run(scene: str, changes: dict, cache_dir: str | None) -> dict:
+def _subprocess_run(scene: str, changes: dict, cache_dir: str | None, extra_env: dict | None = None) -> dict:
     """One run of the scene in a fresh Python process; ``cache_dir`` set = NUMBA_CACHE_DIR there (empty = cold)."""
     from .paths import ROOT
     env = dict(os.environ)
+    env.update(extra_env or {})
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     t0 = time.perf_counter()
@@ -186,9 +190,10 @@ def section_copper(cfg: Config) -> SectionResult:
         ("sample100", "sampling every 100 ms (≈ events only)", {"sample_interval": 1e-1}, threads),
         ("noturb", "turbulence off, 1 ms sampling (≈ sampling only)", {"turbulence": False}, threads),
         ("onethread", "1 numba thread, 1 ms sampling", {}, 1),
+        ("onethread100", "1 numba thread, sampling every 100 ms", {"sample_interval": 1e-1}, 1),
     ]
     if threads == 1:
-        variants = variants[:-1]
+        variants = variants[:-2]
     scenes = {k: scene.with_changes(**ch) for k, _, ch, _ in variants}
 
     load_before = _load()
@@ -218,6 +223,15 @@ def section_copper(cfg: Config) -> SectionResult:
     # cold: fresh processes; with the on-disk cache (a user's second start), then with an empty cache (compile)
     log(f"  copper: {warm_cache_repeats} fresh process(es) with the on-disk numba cache")
     warm_cache = [_subprocess_run("copper", changes, None) for _ in range(warm_cache_repeats)]
+    layer = warm_cache[0].get("threading_layer", "?")
+    # the same, with environment settings a user can make, to show how much the threading costs
+    env_variants = [("NUMBA_NUM_THREADS=1", {"NUMBA_NUM_THREADS": "1"})]
+    if layer == "omp":
+        env_variants.insert(0, ("OMP_WAIT_POLICY=PASSIVE", {"OMP_WAIT_POLICY": "PASSIVE"}))
+    env_runs = {}
+    for _ in range(warm_cache_repeats):   # interleaved
+        for label, extra in env_variants:
+            env_runs.setdefault(label, []).append(_subprocess_run("copper", changes, None, extra))
     cold = []
     for r in range(cold_repeats):
         log(f"  copper: fresh process with an empty numba cache ({r + 1}/{cold_repeats}; compiles everything)")
@@ -242,10 +256,12 @@ def section_copper(cfg: Config) -> SectionResult:
     per_event = s100["advance"]["median"] / max(s100["eddies"], 1)
     sampling_share = 1.0 - s100["advance"]["median"] / d["advance"]["median"]
 
+    data = {}
     md = []
     md.append(f"Scene `copper`, collisions off, {n:,} particles, t = 0 → {end:.4f} s (y/M 20 → 171 plus the "
               f"{scene.params.lag_window:g} s R11 lag window), statistics every "
-              f"{scene.params.sample_interval * 1e3:g} ms. {threads} numba thread(s) on {os.cpu_count()} CPU(s). "
+              f"{scene.params.sample_interval * 1e3:g} ms. {threads} numba thread(s) on {os.cpu_count()} CPU(s), "
+              f"threading layer {layer}. "
               f"Load average (1/5/15 min) before: {load_before}, after: {load_after}. "
               f"Times in seconds as median (min..max) of the repeats shown.")
     if cfg.quick:
@@ -263,6 +279,11 @@ def section_copper(cfg: Config) -> SectionResult:
          f"{_fmt_t(wc_s['build_s'])} + {_fmt_t(wc_s['advance_s'])} s, n = {warm_cache_repeats}"],
         ["fresh process, on-disk cache filled: whole process", f"{_fmt_t(wc_s['process_s'])} s "
                                                                f"(imports {_fmt_t(wc_s['import_s'])} s)"],
+    ] + [
+        [f"fresh process, on-disk cache filled, {label}: build + advance",
+         f"{_fmt_t(proc_stats(rs)['build_s'])} + {_fmt_t(proc_stats(rs)['advance_s'])} s, n = {len(rs)}"]
+        for label, rs in env_runs.items()
+    ] + [
         ["first run in this bench process", f"{first['default']:.3g} s"],
         ["eddy events (eddies drawn)", f"{eddies:,} ({eddies / n:.1f} per particle, mean interaction time "
                                        f"{end * n / eddies * 1e3:.2f} ms)"],
@@ -283,18 +304,32 @@ def section_copper(cfg: Config) -> SectionResult:
               f"as-specified advance time.")
     onethread = warm.get("onethread")
     if onethread:
-        md.append(f" Parallel speed-up with {threads} threads: ×{1 / onethread['ratio']['median']:.2f}.")
+        o1, o100 = onethread, warm["onethread100"]
+        ps1 = (o1["advance"]["median"] - o100["advance"]["median"]) / max(o1["samples"] - o100["samples"], 1)
+        pe1 = o100["advance"]["median"] / max(o100["eddies"], 1)
+        md.append(f" On one thread: a sample costs {ps1 * 1e3:.3g} ms ({ps1 / n * 1e9:.3g} ns per particle), an eddy "
+                  f"event {pe1 * 1e9:.3g} ns; sampling is "
+                  f"{100 * (1 - o100['advance']['median'] / o1['advance']['median']):.0f} % of the advance time.")
+        data["one_thread_per_sample_s"] = ps1
+        data["one_thread_per_event_s"] = pe1
+        sp = onethread["ratio"]["median"]
+        md.append(f" Parallel speed-up of {threads} threads over 1: ×{sp:.2f}"
+                  + (" — below 1: the threads cost more than they give here (each statistics sample is one "
+                     "parallel region, and on a shared machine a thread that waits for its partner loses the core)."
+                     if sp < 1 else "."))
 
-    fig = _plot_copper(cfg.out / "copper-timing.png", warm, variants, cold_s, wc_s)
-    data = {"particles": n, "end_time_s": end, "threads": threads, "load_before": load_before,
+    fig = _plot_copper(cfg.out / "copper-timing.png", warm, variants, cold_s, wc_s,
+                       {k: proc_stats(v) for k, v in env_runs.items()})
+    data.update({"particles": n, "end_time_s": end, "threads": threads, "load_before": load_before,
             "load_after": load_after, "warm": warm, "first_in_process_s": first, "cold_empty_cache": cold,
-            "cold_disk_cache": warm_cache, "eddies": eddies, "samples": samples,
+            "cold_disk_cache": warm_cache, "cold_disk_cache_env": env_runs, "threading_layer": layer,
+            "eddies": eddies, "samples": samples,
             "particle_intervals_per_s": rate, "per_sample_s": per_sample, "per_event_s": per_event,
-            "target_s": TARGET_WARM_S}
+            "target_s": TARGET_WARM_S})
     return SectionResult("copper", "Copper without collisions: cold and warm wall time", "\n".join(md), [fig], data)
 
 
-def _plot_copper(path: Path, warm, variants, cold_s, wc_s) -> str:
+def _plot_copper(path: Path, warm, variants, cold_s, wc_s, env_s) -> str:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -304,12 +339,17 @@ def _plot_copper(path: Path, warm, variants, cold_s, wc_s) -> str:
         w = warm[key]["total"]
         labels.append("warm: " + warm[key]["label"])
         med.append(w["median"]); lo.append(w["min"]); hi.append(w["max"]); colors.append("tab:blue")
-    for name, s in (("fresh process, disk cache filled", wc_s), ("fresh process, empty cache (compile)", cold_s)):
-        labels.append(f"cold: {name}, whole process")
-        p = s["process_s"]
-        med.append(p["median"]); lo.append(p["min"]); hi.append(p["max"]); colors.append("tab:red")
+    groups = [("fresh process, disk cache filled: advance", wc_s, "advance_s", "tab:purple")]
+    groups += [(f"fresh process, disk cache, {label}: advance", st, "advance_s", "tab:purple")
+               for label, st in env_s.items()]
+    groups += [("cold: fresh process, disk cache filled: whole process", wc_s, "process_s", "tab:red"),
+               ("cold: fresh process, empty cache (compile): whole process", cold_s, "process_s", "tab:red")]
+    for name, st, part, c in groups:
+        labels.append(name)
+        p = st[part]
+        med.append(p["median"]); lo.append(p["min"]); hi.append(p["max"]); colors.append(c)
     y = np.arange(len(labels))[::-1]
-    fig, ax = plt.subplots(figsize=(9, 0.5 * len(labels) + 1.6))
+    fig, ax = plt.subplots(figsize=(11, 0.5 * len(labels) + 1.6))
     med, lo, hi = map(np.array, (med, lo, hi))
     ax.barh(y, med, color=colors, alpha=0.8)
     ax.errorbar(med, y, xerr=[med - lo, hi - med], fmt="none", ecolor="k", capsize=3, lw=1)
@@ -321,8 +361,8 @@ def _plot_copper(path: Path, warm, variants, cold_s, wc_s) -> str:
     ax.set_yticklabels(labels, fontsize=8)
     ax.set_xlabel("wall time (s), median; bars: min..max of the repeats")
     ax.set_xlim(min(lo.min(), TARGET_WARM_S) / 2, hi.max() * 6)
-    ax.set_title("copper scene without collisions: warm run (in-process) and cold start (fresh process)",
-                 fontsize=10)
+    ax.set_title("copper scene, collisions off: warm runs (blue: in-process, build + advance), fresh processes",
+                 fontsize=10, loc="right")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -428,13 +468,15 @@ def _engine_time(params, n, d, rho_p, v_start, t_end, seed) -> float:
 
 def section_drag_refresh(cfg: Config) -> SectionResult:
     """Error of holding f fixed between refreshes against solve_ivp with f continuous, and the engine's cost."""
+    import numba
+
     from engine import Params, terminal_velocity
 
     from .scenes import load_scene
 
     log = cfg.log
     n = 16 if cfg.quick else 256
-    n_time = 64 if cfg.quick else 1024
+    n_time = 64 if cfg.quick else 512
     time_repeats = 3 if cfg.quick else 5
     y_over_m = 20.0
     seed = 7
@@ -485,19 +527,27 @@ def section_drag_refresh(cfg: Config) -> SectionResult:
         floor_x = float(np.abs(Xc - Xr).max())
         floor_v = float(np.abs(Uc - Ur).max())
         # engine cost: n_time particles from build to t_end, settings interleaved, median of repeats
+        # (one numba thread: the cost of the work itself, not of waiting for a second thread on a shared machine)
         t_runs = {f: [] for f in fractions}
-        for _ in range(time_repeats):
-            for frac, h, p in settings:
-                t_runs[frac].append(_engine_time(p, n_time, d, rho_p, v_start, t_end, seed))
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            for _ in range(time_repeats):
+                for frac, h, p in settings:
+                    t_runs[frac].append(_engine_time(p, n_time, d, rho_p, v_start, t_end, seed))
+        finally:
+            numba.set_num_threads(threads)
         rows = []
         for frac, h, p in settings:
             X, U, _, eddies, refreshes = runs[frac]
             ex = np.sqrt(((X - Xr) ** 2).sum(axis=2))
+            ex_lat = np.sqrt(((X - Xr)[..., [0, 2]] ** 2).sum(axis=2))
             ev = np.sqrt(((U - Ur) ** 2).sum(axis=2))
             rows.append({
                 "setting": "None" if frac is None else _frac_label(frac), "fraction": frac,
                 "interval_s": h, "effective_interval_s": lifetime if h is None else min(h, lifetime),
                 "max_dx": float(ex.max()), "rms_dx": float(np.sqrt((ex ** 2).mean())),
+                "max_dx_lateral": float(ex_lat.max()), "rms_dx_lateral": float(np.sqrt((ex_lat ** 2).mean())),
                 "max_dv": float(ev.max()), "rms_dv": float(np.sqrt((ev ** 2).mean())),
                 "refreshes_per_particle": refreshes / n, "eddies_per_particle": eddies / n,
                 "time": _stats(t_runs[frac]), "time_per_particle_s": float(np.median(t_runs[frac])) / n_time,
@@ -509,7 +559,8 @@ def section_drag_refresh(cfg: Config) -> SectionResult:
         species_rows.append(name)
 
     fig = _plot_drag(cfg.out / "drag-refresh-work-precision.png", data_species, lifetime, n_time)
-    md = _drag_markdown(cfg, data_species, turb, y_over_m, lifetime, t_end, n, n_time, time_repeats, len(times))
+    md = _drag_markdown(cfg, data_species, turb, _homogeneous_turbulence(base, 171.0), y_over_m, lifetime, t_end,
+                        n, n_time, time_repeats, len(times))
     data = {"particles": n, "timing_particles": n_time, "t_end": t_end, "y_over_m": y_over_m, "turbulence": turb,
             "eddy_lifetime": lifetime, "observations": len(times), "species": data_species}
     return SectionResult("drag-refresh", "Drag refresh: work against precision", md, [fig], data)
@@ -534,7 +585,7 @@ def _orders(rows) -> list:
     return out
 
 
-def _drag_markdown(cfg, sp, turb, y_over_m, lifetime, t_end, n, n_time, time_repeats, n_obs) -> str:
+def _drag_markdown(cfg, sp, turb, turb171, y_over_m, lifetime, t_end, n, n_time, time_repeats, n_obs) -> str:
     md = []
     md.append(
         "The engine's exact-exponential step holds the drag factor f = 1 + 0.15 Re_p^0.687 fixed between drag "
@@ -555,12 +606,13 @@ def _drag_markdown(cfg, sp, turb, y_over_m, lifetime, t_end, n, n_time, time_rep
         f"The homogeneous turbulence has the decaying law's values at y/M = {y_over_m:g} (the release, where it is "
         f"strongest): lateral variance {turb['var_lat']:.4g} m²/s² (u' = {math.sqrt(turb['var_lat']):.4g} m/s), "
         f"streamwise {turb['var_str']:.4g} m²/s², eddy lifetime T = T_I = 0.3 k/ε = {lifetime * 1e3:.3f} ms "
-        f"(no crossing-time limit: in the scene the crossing limit shortens the heavy particles' eddies, which makes "
-        f"the refresh-None error there smaller than here). {n} particles per species (the same seed), started at the "
+        f"and no crossing-time limit. (In the scenes T_I grows downstream in proportion to y/M − ξ0, to "
+        f"{turb171['T_I'] * 1e3:.0f} ms at y/M = 171, and the crossing limit shortens the heavy particles' eddies; "
+        f"the error of refresh None grows with the eddy lifetime, see the order check.) {n} particles per species (the same seed), started at the "
         f"mean flow minus the terminal velocity, t = 0 → {t_end:.4g} s; errors are over all particles at "
         f"{n_obs} observation times (every eddy boundary and mid-eddy). Cost: wall time of an engine run with "
-        f"{n_time} particles from build to t_end (no observation in between), median of {time_repeats} "
-        f"interleaved repeats, per particle; and refresh events per particle.")
+        f"{n_time} particles from build to t_end (no observation in between) on one numba thread, median "
+        f"(min..max) of {time_repeats} interleaved repeats, per particle; and refresh events per particle.")
     if cfg.quick:
         md.append("\n**--quick: few particles and a short run, for the test suite.**")
     for name, s in sp.items():
@@ -573,12 +625,22 @@ def _drag_markdown(cfg, sp, turb, y_over_m, lifetime, t_end, n, n_time, time_rep
         rows = []
         for r in s["rows"]:
             h = "None (eddy changes only)" if r["interval_s"] is None else f"{r['setting']} = {r['interval_s'] * 1e3:.4g} ms"
-            rows.append([h, f"{r['max_dx'] * 1e6:.3g}", f"{r['rms_dx'] * 1e6:.3g}", f"{r['max_dv'] * 1e3:.3g}",
+            rows.append([h, f"{r['max_dx'] * 1e6:.3g}", f"{r['rms_dx'] * 1e6:.3g}",
+                         f"{r['max_dx_lateral'] * 1e6:.3g}", f"{r['rms_dx_lateral'] * 1e6:.3g}",
+                         f"{r['max_dv'] * 1e3:.3g}",
                          f"{r['rms_dv'] * 1e3:.3g}", f"{r['max_dv'] / s['terminal_velocity']:.2e}",
                          f"{r['refreshes_per_particle']:.4g}", f"{r['time_per_particle_s'] * 1e6:.3g}",
                          _fmt_t(r["time"], 1e-3)])
-        md.append(_table(["refresh h", "max |Δx| µm", "RMS |Δx| µm", "max |Δv| mm/s", "RMS |Δv| mm/s",
-                          "max |Δv| / v_t", "refreshes / particle", "µs / particle", f"run ms ({n_time} p.)"], rows))
+        md.append(_table(["refresh h", "max |Δx| µm", "RMS |Δx| µm", "max lateral |Δx| µm", "RMS lateral |Δx| µm",
+                          "max |Δv| mm/s", "RMS |Δv| mm/s",
+                          "max |Δv| / v_t", "refreshes / particle", "µs / particle",
+                          f"run ms ({n_time} p., 1 thread)"], rows))
+        fin = s["rows"][-1]
+        e_fin = fin["max_dv"] / s["terminal_velocity"]
+        if fin["interval_s"] is not None and e_fin < 0.01 and s["orders"]:
+            h1 = fin["interval_s"] * 0.01 / e_fin   # first order: e ∝ h
+            md.append(f"\nFirst-order estimate of the refresh interval that keeps max |Δv| at 1 % of the terminal "
+                      f"velocity: h ≈ {h1 * 1e3:.3g} ms = τ/{s['tau_stokes'] / h1:.3g}.")
         if s["orders"]:
             md.append("\nObserved order (max errors, e ∝ h^p): " + "; ".join(
                 f"{o['from']} → {o['to']}: p(x) = {o['p_dx']:.2f}, p(v) = {o['p_dv']:.2f}" for o in s["orders"]))
@@ -623,7 +685,8 @@ def _plot_drag(path: Path, sp, lifetime, n_time) -> str:
     ax_vt.set_ylabel("max |u_p − u_p,ref| (mm/s)")
     ax_ve.set_ylabel("max |u_p − u_p,ref| (mm/s)")
     for ax in (ax_xt, ax_vt):
-        ax.set_xlabel(f"cost: engine wall time per particle (µs; {n_time} particles, median, bars min..max)")
+        ax.set_xlabel(f"cost: engine wall time per particle (µs; {n_time} particles, 1 thread; bars min..max)",
+                      fontsize=9)
     ax_ve.set_xlabel("work: drag evaluations per particle (eddy changes + refreshes)")
     ax_o.set_xlabel("interval over which f is held fixed, min(h, T) / τ")
     ax_o.set_ylabel("max |u_p − u_p,ref| / terminal velocity")
