@@ -297,42 +297,16 @@ def _own_into(state, i, t1, ht, hd, hn):
 
 
 @nb.njit(cache=True)
-def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
-    """Process every event in [t0, t1). Returns (log arrays, log length, status).
+def pair_grid(p, extent, cell, periods):
+    """All pairs (i, j) with |p_j - p_i| <= extent_i + extent_j (minimum image), found with a cell grid.
 
-    status 0: done; -2: the block is too long for the periodic box (call again with a shorter one);
-    <= -3: particle -3 - status met undefined turbulence.
+    p (N, 3) m; extent (N,) m; cell: the smallest cell width, at least 2 max(extent) for the pairs that matter
+    (pairs of larger extents than cell/2 are only found if within adjacent cells); periods (3,) m, 0 = open.
+    A periodic dimension with fewer than 3 cells is one cell; the grid holds at most 4N + 64 cells (wider cells
+    otherwise). Returns (pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items).
     """
-    n = state.t0.shape[0]
-    ballistic = phys.ballistic
-    periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
-    p, vel = evaluate_all_serial(state, phys, t0)
-    w0 = vel[:, 0].mean()
-    w1 = vel[:, 1].mean()
-    w2 = vel[:, 2].mean()
-    span = t1 - t0
-    reserve = np.empty(n)
-    fast = np.zeros(n, np.bool_)
-    r_sum = 0.0
-    r_max = 0.0
-    d_max = 0.0
-    lag = np.empty(n)   # bound of |x_i(t) - p_i - v_i(t0) (t - t0)| over the block: the curvature of the path
-    for i in range(n):
-        lag[i] = _travel_bound(state, i, t0, vel[i, 0], vel[i, 1], vel[i, 2], span, ballistic)
-        r = 1.02 * _travel_bound(state, i, t0, w0, w1, w2, span, ballistic) + 1e-12 * state.diameter[i]
-        reserve[i] = r
-        r_sum += r
-        r_max = max(r_max, r)
-        d_max = max(d_max, state.diameter[i])
-    for c in range(3):
-        if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
-            return log_t, log_i, log_j, n_log, -2
-    counters[C_BLOCKS] += 1
-    r_cell = min(r_max, 3.0 * r_sum / n)
-    for i in range(n):
-        fast[i] = reserve[i] > r_cell
+    n = p.shape[0]
     # the grid: cells at least d_max + 2 r_cell wide; a periodic dimension with fewer than 3 cells is one cell
-    cell = d_max + 2.0 * r_cell
     lo = np.empty(3)
     hi = np.empty(3)
     for c in range(3):
@@ -379,7 +353,7 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
             if periods[c] > 0.0:
                 x -= periods[c] * math.floor(x / periods[c])
             sp[q, c] = x
-        sr[q] = 0.5 * state.diameter[i] + reserve[i]
+        sr[q] = extent[i]
     half = np.empty(3)
     for c in range(3):
         half[c] = 0.5 * periods[c]
@@ -469,6 +443,50 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
                         pi[n_pairs] = cell_items[qa]
                         pj[n_pairs] = cell_items[qb]
                         n_pairs += 1
+    return pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items
+
+
+@nb.njit(cache=True)
+def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
+    """Process every event in [t0, t1). Returns (log arrays, log length, status).
+
+    status 0: done; -2: the block is too long for the periodic box (call again with a shorter one);
+    <= -3: particle -3 - status met undefined turbulence.
+    """
+    n = state.t0.shape[0]
+    ballistic = phys.ballistic
+    periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
+    p, vel = evaluate_all_serial(state, phys, t0)
+    w0 = vel[:, 0].mean()
+    w1 = vel[:, 1].mean()
+    w2 = vel[:, 2].mean()
+    span = t1 - t0
+    reserve = np.empty(n)
+    fast = np.zeros(n, np.bool_)
+    r_sum = 0.0
+    r_max = 0.0
+    d_max = 0.0
+    lag = np.empty(n)   # bound of |x_i(t) - p_i - v_i(t0) (t - t0)| over the block: the curvature of the path
+    for i in range(n):
+        lag[i] = _travel_bound(state, i, t0, vel[i, 0], vel[i, 1], vel[i, 2], span, ballistic)
+        r = 1.02 * _travel_bound(state, i, t0, w0, w1, w2, span, ballistic) + 1e-12 * state.diameter[i]
+        reserve[i] = r
+        r_sum += r
+        r_max = max(r_max, r)
+        d_max = max(d_max, state.diameter[i])
+    for c in range(3):
+        if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
+            return log_t, log_i, log_j, n_log, -2
+    counters[C_BLOCKS] += 1
+    r_cell = min(r_max, 3.0 * r_sum / n)
+    for i in range(n):
+        fast[i] = reserve[i] > r_cell
+    # the grid: cells at least d_max + 2 r_cell wide; candidate pairs by the half-stencil sweep
+    extent = np.empty(n)
+    for i in range(n):
+        extent[i] = 0.5 * state.diameter[i] + reserve[i]
+    pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items = pair_grid(
+        p, extent, d_max + 2.0 * r_cell, np.array(periods))
     # fast particles: slow partners further than one cell away from the grid, fast partners from the fast list
     reach_cells = np.empty(3, np.int64)
     fast_list = np.empty(n, np.int64)
