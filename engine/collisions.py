@@ -663,21 +663,24 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
 
 
 @nb.njit(cache=True)
-def run_colliding(state, phys, obs, k, t, t_end, dt_sample, block, counters, log_t, log_i, log_j, n_log):
-    """Advance colliding particles from t to t_end, sampling at every k * dt_sample <= t_end.
+def run_colliding(state, phys, obs, k, k_stop, t, t_end, dt_sample, block, counters, log_t, log_i, log_j, n_log):
+    """Advance colliding particles from t to t_end, taking samples k < k_stop at k * dt_sample.
+
+    A sample whose time exceeds the current time by round-off only (3 * 0.1 > 0.3) is taken there.
 
     Returns (next sample index, log arrays, log length, status); status <= -3 names a bad particle (-3 - index).
     """
-    n_samples = obs.times.shape[0]
     while True:
-        if k < n_samples and k * dt_sample <= t_end and k * dt_sample <= t:
+        if k < k_stop and k * dt_sample <= t + 1e-12 * abs(t):
             sample_pass(state, phys, obs, k, k * dt_sample, False)
             obs.collisions[k] = counters[C_COLLISIONS]
             k += 1
             continue
         t_stop = t_end
-        if k < n_samples and k * dt_sample < t_stop:
+        if k < k_stop and k * dt_sample < t_stop:
             t_stop = k * dt_sample
+        if not t < t_stop - 1e-12 * abs(t_stop):
+            t = max(t, t_stop)   # within round-off of the stop: nothing can happen in between
         if not t < t_stop:
             return k, log_t, log_i, log_j, n_log, 0
         span = block
@@ -704,10 +707,10 @@ class Collider:
         self.log_j = np.zeros(1024, np.int64)
         self.n_log = 0
 
-    def run(self, k, t_end):
+    def run(self, k, k_stop, t_end):
         sim = self.sim
         k, self.log_t, self.log_i, self.log_j, self.n_log, status = run_colliding(
-            sim._state, sim._phys, sim._obs, k, sim._time, t_end, sim.params.sample_interval,
+            sim._state, sim._phys, sim._obs, k, k_stop, sim._time, t_end, sim.params.sample_interval,
             sim.params.collision_block, self.counters, self.log_t, self.log_i, self.log_j, self.n_log)
         if status < 0:
             raise RuntimeError(sim._undefined_turbulence(-3 - status))

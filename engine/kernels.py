@@ -75,17 +75,23 @@ def sample_pass(state, phys, obs, k, t, advance):
     for st in range(n_st):
         if obs.station_k[st] >= 0 and k - obs.station_k[st] < n_lag:
             lags[st] = k - obs.station_k[st]
+    any_lag = False
+    for st in range(n_st):
+        any_lag = any_lag or lags[st] >= 0
     for c in nb.prange(NCHUNK):
         x = np.empty(3)
         v = np.empty(3)
+        mom = buf[c]
         for i in range(c * n // NCHUNK, (c + 1) * n // NCHUNK):
-            if advance and not own_events_before(state, i, t, phys):
-                bad[c] = i
+            if advance and min(state.t_eddy[i], state.t_refresh[i]) < t:
+                if not own_events_before(state, i, t, phys):
+                    bad[c] = i
             position_velocity(state, i, t, phys.ballistic, x, v)
-            add_moments(buf[c], state, i, x, v)
-            for st in range(n_st):
-                if lags[st] >= 0:
-                    rbuf[c, st, state.species[i]] += v[0] * uref[st, i, 0] + v[2] * uref[st, i, 1]
+            add_moments(mom, state, i, x, v)
+            if any_lag:
+                for st in range(n_st):
+                    if lags[st] >= 0:
+                        rbuf[c, st, state.species[i]] += v[0] * uref[st, i, 0] + v[2] * uref[st, i, 1]
     obs.times[k] = t
     obs.moments[k] = buf.sum(axis=0)
     for st in range(n_st):
@@ -124,12 +130,14 @@ def start_station(state, phys, obs, st, t):
 
 
 @nb.njit(cache=True)
-def run_independent(state, phys, obs, k, t_end, dt_sample):
-    """Advance independent particles to ``t_end``, sampling at every k * dt_sample <= t_end.
+def run_independent(state, phys, obs, k, k_stop, t_end, dt_sample):
+    """Advance independent particles to ``t_end``, taking samples k < k_stop at k * dt_sample.
+
+    The caller sets k_stop to include a sample whose time exceeds t_end by round-off only (3 * 0.1 > 0.3).
 
     Returns (next sample index, bad particle index or -1).
     """
-    while k < obs.times.shape[0] and k * dt_sample <= t_end:
+    while k < k_stop:
         bad = sample_pass(state, phys, obs, k, k * dt_sample, True)
         if bad >= 0:
             return k, bad

@@ -46,20 +46,45 @@ def point(x0, v0, a, tau, ballistic, s):
 def position_velocity(state, i, t, ballistic, out_x, out_v):
     """Write particle ``i``'s position and velocity at time ``t`` into ``out_x``, ``out_v`` (length 3)."""
     s = t - state.t0[i]
+    if ballistic:
+        for c in range(3):
+            a = state.a[i, c]
+            v0 = state.v0[i, c]
+            out_x[c] = state.x0[i, c] + v0 * s + 0.5 * a * s * s
+            out_v[c] = v0 + a * s
+        return
     tau = state.tau[i]
+    em1 = -math.expm1(-s / tau)   # one exponential serves the three components
+    decay = 1.0 - em1
     for c in range(3):
-        out_x[c], out_v[c] = point(state.x0[i, c], state.v0[i, c], state.a[i, c], tau, ballistic, s)
+        a = state.a[i, c]
+        b = state.v0[i, c] - a
+        out_x[c] = state.x0[i, c] + a * s + b * tau * em1
+        out_v[c] = a + b * decay
 
 
 @nb.njit(cache=True)
 def move_to(state, i, t, ballistic):
     """Re-base particle ``i``'s trajectory at time ``t`` (its local clock jumps to t)."""
     s = t - state.t0[i]
-    if s != 0.0:
-        tau = state.tau[i]
+    if s == 0.0:
+        return
+    if ballistic:
         for c in range(3):
-            state.x0[i, c], state.v0[i, c] = point(state.x0[i, c], state.v0[i, c], state.a[i, c], tau, ballistic, s)
-        state.t0[i] = t
+            a = state.a[i, c]
+            v0 = state.v0[i, c]
+            state.x0[i, c] += v0 * s + 0.5 * a * s * s
+            state.v0[i, c] = v0 + a * s
+    else:
+        tau = state.tau[i]
+        em1 = -math.expm1(-s / tau)
+        decay = 1.0 - em1
+        for c in range(3):
+            a = state.a[i, c]
+            b = state.v0[i, c] - a
+            state.x0[i, c] += a * s + b * tau * em1
+            state.v0[i, c] = a + b * decay
+    state.t0[i] = t
 
 
 @nb.njit(cache=True)

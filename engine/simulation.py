@@ -166,17 +166,15 @@ class Simulation:
         if t_end < self._time:
             raise ValueError(f"advance: t_end = {t_end!r} s is before the current time {self._time!r} s")
         dt = self.params.sample_interval
-        k_near = round(t_end / dt)
-        if abs(k_near * dt - t_end) <= 1e-12 * max(1.0, abs(t_end)):
-            t_end = max(self._time, k_near * dt)  # an end on the sample grid takes its sample (3 * 0.1 > 0.3)
-        k_last = int(math.floor(t_end / dt + 1e-12))
+        # samples k with k dt <= t_end up to round-off (3 * 0.1 > 0.3), each taken at min(k dt, t_end)
+        k_last = int(math.floor(t_end / dt * (1.0 + 1e-12)))
         self._reserve(k_last + 1)
         if self._collider is None:
-            k, bad = run_independent(self._state, self._phys, self._obs, self._k_next, t_end, dt)
+            k, bad = run_independent(self._state, self._phys, self._obs, self._k_next, k_last + 1, t_end, dt)
             if bad >= 0:
                 raise RuntimeError(self._undefined_turbulence(bad))
         else:
-            k = self._collider.run(self._k_next, t_end)
+            k = self._collider.run(self._k_next, k_last + 1, t_end)
         self._k_next = k
         self._time = t_end
         return self
