@@ -274,25 +274,17 @@ def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
     return ov_next, ov_val, ov_n + 1
 
 
-@nb.njit(cache=True, inline="always")
-def _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn):
+@nb.njit(cache=True)
+def _predict_into(t0, x0, v0, a, tau, diameter, stamp, ballistic, lat, vert, i, j, t, t1, counters, ht, hd, hn):
     """Predict pair (i, j) in [t, t1) and queue a contact found. Returns the heap size (capacity: caller)."""
-    tc, its = contact_time(state, i, j, t, t1, phys)
+    tc, its = contact_time(t0, x0, v0, a, tau, diameter, i, j, t, t1, ballistic, lat, vert)
     counters[C_PREDICTIONS] += 1
     if its < 0:
         counters[C_ROOT_FAILURES] += 1
     else:
         counters[C_ITERATIONS] += its
     if tc < t1:
-        hn = _heap_push(ht, hd, hn, tc, KIND_COLLISION, i, j, state.stamp[i], state.stamp[j])
-    return hn
-
-
-@nb.njit(cache=True, inline="always")
-def _own_into(state, i, t1, ht, hd, hn):
-    t_own = min(state.t_eddy[i], state.t_refresh[i])
-    if t_own < t1:
-        hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, state.stamp[i], 0)
+        hn = _heap_push(ht, hd, hn, tc, KIND_COLLISION, i, j, stamp[i], stamp[j])
     return hn
 
 
@@ -456,6 +448,18 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
     n = state.t0.shape[0]
     ballistic = phys.ballistic
     periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
+    lat = phys.lateral_period
+    vert = phys.vertical_period
+    # the innermost loops take plain arrays: a call carrying the whole State tuple costs more than its arithmetic
+    s_t0 = state.t0
+    s_x0 = state.x0
+    s_v0 = state.v0
+    s_a = state.a
+    s_tau = state.tau
+    s_d = state.diameter
+    s_stamp = state.stamp
+    s_te = state.t_eddy
+    s_tr = state.t_refresh
     p, vel = evaluate_all_serial(state, phys, t0)
     w0 = vel[:, 0].mean()
     w1 = vel[:, 1].mean()
@@ -550,9 +554,12 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
         if d2 > reach * reach:
             counters[C_EXCLUDED] += 1
             continue
-        hn = _predict_into(state, phys, i, j, t0, t1, counters, ht, hd, hn)
+        hn = _predict_into(s_t0, s_x0, s_v0, s_a, s_tau, s_d, s_stamp, ballistic, lat, vert, i, j, t0, t1, counters,
+                           ht, hd, hn)
     for i in range(n):
-        hn = _own_into(state, i, t1, ht, hd, hn)
+        t_own = min(s_te[i], s_tr[i])
+        if t_own < t1:
+            hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
     # the event loop
     touched = np.empty(2, np.int64)
     while hn > 0:
@@ -563,7 +570,7 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
         sa = hd[0, 3]
         sb = hd[0, 4]
         hn = _heap_pop(ht, hd, hn)
-        if state.stamp[a] != sa:
+        if s_stamp[a] != sa:
             continue
         if kind == KIND_OWN:
             if not own_event(state, a, t, phys):
@@ -572,7 +579,7 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
             touched[0] = a
             n_touched = 1
         else:
-            if state.stamp[b] != sb:
+            if s_stamp[b] != sb:
                 continue
             move_to(state, a, t, ballistic)
             move_to(state, b, t, ballistic)
@@ -651,14 +658,18 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
             for r in range(nb_start[i], nb_start[i + 1]):
                 j = nb_list[r]
                 if j != other:
-                    hn = _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn)
+                    hn = _predict_into(s_t0, s_x0, s_v0, s_a, s_tau, s_d, s_stamp, ballistic, lat, vert, i, j, t, t1,
+                                       counters, ht, hd, hn)
             r = ov_head[i]
             while r >= 0:
                 j = ov_val[r]
                 if j != other:
-                    hn = _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn)
+                    hn = _predict_into(s_t0, s_x0, s_v0, s_a, s_tau, s_d, s_stamp, ballistic, lat, vert, i, j, t, t1,
+                                       counters, ht, hd, hn)
                 r = ov_next[r]
-            hn = _own_into(state, i, t1, ht, hd, hn)
+            t_own = min(s_te[i], s_tr[i])
+            if t_own < t1:
+                hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
     return log_t, log_i, log_j, n_log, 0
 
 

@@ -36,22 +36,22 @@ def _image(d, period):
 
 
 @nb.njit(cache=True)
-def pair_state(state, i, j, t, phys):
-    """(f, f', F2, |Dx|) of pair (i, j) at time t; F2 bounds |f''| from t to the end of the window ``phys``-free.
+def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_period):
+    """Pieces of the overlap function of pair (i, j) at time t: (|Dx|², Dx.Dv, |Dv|², |Da|², |b_i|², |b_j|², E_i, E_j).
 
-    Also returns the pieces needed for the bound: the relative-velocity bound Vb and acceleration bound Ab.
+    Plain arrays in (not the State tuple): these kernels run in the innermost loops, and a call that carries the
+    whole State costs more than the arithmetic.
     """
-    si = t - state.t0[i]
-    sj = t - state.t0[j]
-    ballistic = phys.ballistic
+    si = t - t0[i]
+    sj = t - t0[j]
     if ballistic:
         ei = 1.0
         ej = 1.0
         emi = 0.0
         emj = 0.0
     else:
-        emi = -math.expm1(-si / state.tau[i])
-        emj = -math.expm1(-sj / state.tau[j])
+        emi = -math.expm1(-si / tau[i])
+        emj = -math.expm1(-sj / tau[j])
         ei = 1.0 - emi
         ej = 1.0 - emj
     dx2 = 0.0
@@ -61,12 +61,12 @@ def pair_state(state, i, j, t, phys):
     bi2 = 0.0
     bj2 = 0.0
     for c in range(3):
-        x0i = state.x0[i, c]
-        v0i = state.v0[i, c]
-        ai = state.a[i, c]
-        x0j = state.x0[j, c]
-        v0j = state.v0[j, c]
-        aj = state.a[j, c]
+        x0i = x0[i, c]
+        v0i = v0[i, c]
+        ai = a[i, c]
+        x0j = x0[j, c]
+        v0j = v0[j, c]
+        aj = a[j, c]
         if ballistic:
             xi = x0i + v0i * si + 0.5 * ai * si * si
             vi = v0i + ai * si
@@ -77,9 +77,9 @@ def pair_state(state, i, j, t, phys):
         else:
             bi = v0i - ai
             bj = v0j - aj
-            xi = x0i + ai * si + bi * state.tau[i] * emi
+            xi = x0i + ai * si + bi * tau[i] * emi
             vi = ai + bi * ei
-            xj = x0j + aj * sj + bj * state.tau[j] * emj
+            xj = x0j + aj * sj + bj * tau[j] * emj
             vj = aj + bj * ej
             da = aj - ai
             da2 += da * da
@@ -87,9 +87,9 @@ def pair_state(state, i, j, t, phys):
             bj2 += bj * bj
         d = xj - xi
         if c == 1:
-            d = _image(d, phys.vertical_period)
+            d = _image(d, vertical_period)
         else:
-            d = _image(d, phys.lateral_period)
+            d = _image(d, lateral_period)
         dv = vj - vi
         dx2 += d * d
         dxdv += d * dv
@@ -98,24 +98,26 @@ def pair_state(state, i, j, t, phys):
 
 
 @nb.njit(cache=True)
-def contact_time(state, i, j, t_start, t_end, phys):
+def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period, vertical_period):
     """First time in [t_start, t_end) at which spheres i and j come into contact while approaching; inf if none.
 
+    Arrays as in State (t0, x0, v0, a, tau, diameter); periods 0 for open dimensions.
     Returns (time, iterations). A pair already touching or overlapping and approaching at t_start returns t_start.
     """
-    sigma = 0.5 * (state.diameter[i] + state.diameter[j])
+    sigma = 0.5 * (diameter[i] + diameter[j])
     sigma2 = sigma * sigma
     f_tol = 2.0 * GAP_TOLERANCE * sigma2
-    ti = state.tau[i]
-    tj = state.tau[j]
+    ti = tau[i]
+    tj = tau[j]
     t = t_start
     for it in range(MAX_ITERATIONS):
-        dx2, dxdv, dv2, da2, bi2, bj2, ei, ej = pair_state(state, i, j, t, phys)
+        dx2, dxdv, dv2, da2, bi2, bj2, ei, ej = pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period,
+                                                            vertical_period)
         f = dx2 - sigma2
         fp = 2.0 * dxdv
         remaining = t_end - t
         # bound on |f''| from t to t_end
-        if phys.ballistic:
+        if ballistic:
             vb = math.sqrt(dv2) + math.sqrt(da2) * remaining
             ab = math.sqrt(da2)
         else:
