@@ -182,17 +182,150 @@ def cmd_run(args) -> int:
 
 
 # ---------------------------------------------------------------------- figures
+PAPER_COLLISIONS = {"corn-pollen": 49769, "copper": 42307}  # total binary collisions, paper Figs. 3 and 4
+PAPER_PARTICLES = 12800
+
+
+def _run_for_figures(scene, label: str):
+    """Like :func:`run_scene`, keeping the collision engine's counters and the CPU time.
+
+    Returns (RunResults, {"wall_time_s", "cpu_time_s", "counters"}).
+    """
+    from .results import from_simulation
+    end = scene.end_time()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    with Progress(total=end, label=label) as bar:
+        sim = scene.build()
+        n_chunks = max(1, math.ceil(end / SIMULATED_CHUNK - 1e-9))
+        for i in range(1, n_chunks + 1):
+            t = min(end, i * SIMULATED_CHUNK)
+            sim.advance(t)
+            bar.update(t)
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    counters = {}
+    collider = getattr(sim, "_collider", None)
+    if collider is not None and hasattr(collider, "counter_dict"):
+        counters = collider.counter_dict()
+    counters.update({f"sim_{k}": int(v) for k, v in getattr(sim, "counters", {}).items()})
+    info = {"wall_time_s": wall, "cpu_time_s": cpu, "counters": counters,
+            "lateral_period_m": sim.params.lateral_period, "simulated_s": end}
+    return from_simulation(sim, scene, wall_time=wall, cpu_time_s=cpu), info
+
+
+def _collision_report(scenes, runs_on, infos_on, infos_off) -> dict:
+    """The totals beside the paper's, with what describes the runs (for collisions.json / collisions.txt)."""
+    report = {"paper": {"source": "Avila & Rodriguez-Meza (2004), Figs. 3 and 4", "particles": PAPER_PARTICLES,
+                        "total_binary_collisions": dict(PAPER_COLLISIONS)},
+              "scenes": {}}
+    for name, r in runs_on.items():
+        scene = scenes[name]
+        n = int(r.summary["particles"])
+        total = int(r.summary["collisions_total"])
+        sp = scene.species[0]
+        period = infos_on[name]["lateral_period_m"]
+        entry = {
+            "particles": n, "seed": int(r.summary["seed"]), "total_binary_collisions": total,
+            "collisions_per_particle": total / n,
+            "paper_total": PAPER_COLLISIONS.get(name),
+            "ratio_to_paper": (total / PAPER_COLLISIONS[name]) if name in PAPER_COLLISIONS else None,
+            "comparable_with_paper": n == PAPER_PARTICLES and name in PAPER_COLLISIONS,
+            "diameter_m": sp.diameter, "density_kg_m3": sp.density,
+            "lateral_period_m": period,
+            "volume_fraction": scene.release.volume_fraction,
+            "simulated_s": infos_on[name]["simulated_s"],
+            "wall_time_s": infos_on[name]["wall_time_s"], "cpu_time_s": infos_on[name]["cpu_time_s"],
+            "wall_time_without_collisions_s": infos_off.get(name, {}).get("wall_time_s"),
+            "cpu_time_without_collisions_s": infos_off.get(name, {}).get("cpu_time_s"),
+            "engine_counters": infos_on[name]["counters"],
+        }
+        report["scenes"][name] = entry
+    return report
+
+
+def _collision_text(report) -> str:
+    lines = ["Total binary collisions (puffviz figures), beside the paper's (Avila & Rodriguez-Meza 2004, 12,800 "
+             "particles)", ""]
+    head = f"{'scene':<14}{'particles':>10}{'collisions':>12}{'per particle':>14}{'paper':>9}{'ratio':>8}" \
+           f"{'wall':>13}{'CPU':>13}"
+    lines += [head, "-" * len(head)]
+    for name, e in report["scenes"].items():
+        paper = f"{e['paper_total']:,}" if e["paper_total"] else "-"
+        ratio = f"{e['ratio_to_paper']:.2f}" if e["ratio_to_paper"] is not None else "-"
+        lines.append(f"{name:<14}{e['particles']:>10,}{e['total_binary_collisions']:>12,}"
+                     f"{e['collisions_per_particle']:>14.2f}{paper:>9}{ratio:>8}"
+                     f"{format_duration(e['wall_time_s']):>13}{format_duration(e['cpu_time_s']):>13}")
+    if any(not e["comparable_with_paper"] and e["paper_total"] for e in report["scenes"].values()):
+        lines += ["", "note: the paper's totals are for 12,800 particles; these runs used fewer, so the totals are "
+                  "not comparable (collisions grow faster than the particle count at the same volume fraction)."]
+    lines += ["", "Release and domain as DESIGN.md section 2 fixes them (not tuned to the paper): 20 x 32 x 20 lattice, "
+              "one-diameter gaps, lateral period from alpha = 0.0089 with the lattice height; wall and CPU times "
+              "include the numba start-up of the first run."]
+    return "\n".join(lines) + "\n"
+
+
+def _theory_curves(scene, stations, lag):
+    """Closed-form R11 without collisions at each station (puffviz.theory), and the constants it used."""
+    from .theory import station_model
+    curves, models = [], []
+    for y in stations:
+        try:
+            m = station_model(scene, float(y), lag=lag)
+        except ValueError as err:
+            print(f"note: no closed-form R11 at y/M = {y:g}: {err}", file=sys.stderr)
+            curves.append(None)
+            continue
+        curves.append((m.lag, m.r11))
+        models.append(m)
+    return curves, models
+
+
+def _write_theory_csv(path, models):
+    with open(path, "w") as fh:
+        fh.write("# closed-form R11 of the model without collisions (puffviz/theory.py), local stationary "
+                 "approximation at each station\n")
+        for m in models:
+            fh.write(f"# y/M = {m.y_over_m:g}: T = {m.T!r} s (T_I = {m.T_I!r} s, t_cross = {m.t_cross!r} s), "
+                     f"tau = {m.tau!r} s, slip = {m.slip!r} m/s, sigma^2 = {m.sigma2!r} m^2/s^2\n")
+        fh.write("lag_s," + ",".join(f"R11_y{m.y_over_m:g}" for m in models) + "\n")
+        for k in range(len(models[0].lag) if models else 0):
+            fh.write(f"{float(models[0].lag[k])!r}," + ",".join(f"{float(m.r11[k])!r}" for m in models) + "\n")
+
+
 def cmd_figures(args) -> int:
+    import json
+
     import numpy as np
 
     from .figures import OriginCurve, fig_dispersion, fig_r11, load_sl_points, passage_time, save_figure
     from .results import save_results
     out = writable_dir(args.out)
-    results = {}
+    with_collisions = not args.no_collisions_only
+    if with_collisions and not collisions_available():
+        raise UsageError("--no-collisions-only: this engine does not implement collisions yet; "
+                         "run with --no-collisions-only for Fig. 1")
+    n_runs = len(FIG1_SCENES) * (2 if with_collisions else 1)
+    step = 0
+    scenes, results, infos_off = {}, {}, {}
     for name in FIG1_SCENES:
+        step += 1
         scene = _configure(_load_scene(name), args.particles, args.seed, collisions=False)
-        results[name] = run_scene(scene)
+        scenes[name] = scene
+        print(f"[{step}/{n_runs}] {name} without collisions ({scene.release.count:,} particles)", file=sys.stderr,
+              flush=True)
+        results[name], infos_off[name] = _run_for_figures(scene, f"{name}, no collisions")
         save_results(results[name], out / "runs" / name)
+    runs_on, infos_on = {}, {}
+    if with_collisions:
+        for name in FIG1_SCENES:
+            step += 1
+            scene = _configure(_load_scene(name), args.particles, args.seed, collisions=True)
+            print(f"[{step}/{n_runs}] {name} with collisions ({scene.release.count:,} particles)", file=sys.stderr,
+                  flush=True)
+            runs_on[name], infos_on[name] = _run_for_figures(scene, f"{name}, collisions")
+            save_results(runs_on[name], out / "runs" / f"{name}-collisions")
+            print(f"    {runs_on[name].summary['collisions_total']:,} binary collisions", file=sys.stderr, flush=True)
+
+    # ---- Fig. 1 (without collisions, with the Snyder & Lumley points)
     points = load_sl_points()
     if points is None:
         print("note: the Snyder & Lumley points (assets/reference/snyder_lumley_hollow_glass_dispersion.csv) are "
@@ -217,10 +350,48 @@ def cmd_figures(args) -> int:
              save_figure(fig_dispersion(results, sl_points=points, title=title + " (log scale)", yscale="log",
                                         from_origin=from_origin), out / "fig1-log.png")]
     (out / "fig1.txt").write_text(fig.puffviz_caption + "\n")
-    for name in ("corn-pollen", "copper"):
-        paths.append(save_figure(fig_r11(results[name]), out / f"r11-{name}.png"))
+
+    # ---- theory (closed-form R11 without collisions) for copper
+    copper_off = results["copper"]
+    curves, models = _theory_curves(scenes["copper"], copper_off.statistics.station_y_over_m,
+                                    copper_off.statistics.lag)
+    if models:
+        _write_theory_csv(out / "r11-theory-copper.csv", models)
+
+    if not with_collisions:
+        for name in ("corn-pollen", "copper"):
+            paths.append(save_figure(fig_r11(results[name], theory=curves if name == "copper" else None),
+                                     out / f"r11-{name}.png"))
+    else:
+        # ---- Fig. 2: with and without collisions, the four particles
+        title2 = "Fig. 2: without collisions (lines), with collisions (symbols)"
+        fig2 = fig_dispersion(results, compare=runs_on, title=title2)
+        paths += [save_figure(fig2, out / "fig2.png"),
+                  save_figure(fig_dispersion(results, compare=runs_on, title=title2 + ", log scale", yscale="log"),
+                              out / "fig2-log.png")]
+        (out / "fig2.txt").write_text(fig2.puffviz_caption + "\n")
+        # ---- Figs. 3 and 4: R11 with and without collisions
+        for fig_no, name, styles in (("3", "corn-pollen", "dash-dot line"), ("4", "copper", "dotted line")):
+            n_coll = runs_on[name].summary["collisions_total"]
+            paper = PAPER_COLLISIONS[name]
+            t = (f"Fig. {fig_no}: {name.replace('-', ' ')} R11, without collisions ({styles}), with collisions "
+                 f"(symbols)" + (", closed form without collisions (solid)" if name == "copper" else "")
+                 + f"\nbinary collisions: {n_coll:,} (paper: {paper:,})")
+            paths.append(save_figure(fig_r11(results[name], compare=runs_on[name], title=t,
+                                             theory=curves if name == "copper" else None),
+                                     out / f"fig{fig_no}.png"))
+        # ---- collision totals beside the paper's
+        report = _collision_report(scenes, runs_on, infos_on, infos_off)
+        (out / "collisions.json").write_text(json.dumps(report, indent=2) + "\n")
+        text = _collision_text(report)
+        (out / "collisions.txt").write_text(text)
+        paths += [out / "collisions.txt", out / "collisions.json"]
+        print(text, end="")
     for name, r in results.items():
         print(_summary_lines(r)[0] + f", wall time {format_duration(r.summary['wall_time_s'])}")
+    for name, r in runs_on.items():
+        print(_summary_lines(r)[0] + f", {r.summary['collisions_total']:,} binary collisions, wall time "
+              f"{format_duration(r.summary['wall_time_s'])}")
     print(f"caption: {fig.puffviz_caption}")
     print(f"wrote {' '.join(str(p) for p in paths)} and the statistics under {out / 'runs'}/")
     return 0
@@ -243,12 +414,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hard-sphere collisions on or off (default: as the scene file says)")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("figures", help="reproduce the paper's Fig. 1 (four particles, no collisions)",
-                       description="Run hollow glass, corn pollen, glass and copper without collisions and draw "
-                       "Fig. 1 ((a) <X²> with the Snyder & Lumley points, (b) <u_p²>) plus R11 at the stations.")
+    p = sub.add_parser("figures", help="reproduce the paper's Figs. 1-4 and its collision totals",
+                       description="Run hollow glass, corn pollen, glass and copper without and with collisions (same "
+                       "seed) and draw Fig. 1 ((a) <X²> with the Snyder & Lumley points, (b) <u_p²>, without "
+                       "collisions), Fig. 2 (the same with collisions as symbols), Fig. 3 (corn pollen R11 at y/M = "
+                       "41, 73, 171 with and without collisions), Fig. 4 (the same for copper, with the closed-form "
+                       "R11 without collisions); write collisions.txt/.json (totals beside the paper's 49,769 and "
+                       "42,307) and every run's statistics under DIR/runs/.")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--particles", type=positive_int, metavar="N", help="particles per scene (default: the scenes' 12,800)")
     p.add_argument("--seed", type=seed_int, metavar="S", help="random seed (default: the scenes')")
+    p.add_argument("--no-collisions-only", action="store_true",
+                   help="only the runs without collisions: Fig. 1 and R11 of corn pollen and copper (fast)")
     p.set_defaults(func=cmd_figures)
 
     calibrate.register(sub)

@@ -326,12 +326,14 @@ def _describe(runs) -> str:
     return "; ".join(f"{n}, {c}" for n, c in sorted(parts))
 
 
-def fig_r11(results, compare=None, species=None, title: str | None = None) -> Figure:
+def fig_r11(results, compare=None, species=None, title: str | None = None, theory=None,
+            theory_label: str = "closed form, without collisions") -> Figure:
     """Paper Figs. 3-4: R11 against lag (ms) at each station (one panel each, y/M = 41, 73, 171).
 
     results: one RunResults (lines); compare: the same scene another way, e.g. with collisions (symbols).
     species: a name or index to draw (default: every species of the run). Stations whose lag window has no data
-    yet are labelled so.
+    yet are labelled so. theory: one entry per station, (lag s, R11) or None, drawn as a thin solid black line
+    (the paper's Fig. 4 analytic curve; e.g. :func:`puffviz.theory.r11_at_station`), labelled ``theory_label``.
     """
     st = results.statistics
     names = results.species_names
@@ -359,6 +361,10 @@ def fig_r11(results, compare=None, species=None, title: str | None = None) -> Fi
                 c = compare.species_names.index(names[s]) if names[s] in compare.species_names else s
                 _symbols(ax, cs.lag * MS, cs.r11[i, :, c], style,
                          label=f"{names[s]}, {'with' if compare.collisions_enabled else 'without'} collisions")
+        if theory is not None and i < len(theory) and theory[i] is not None:
+            t_lag, t_r11 = theory[i]
+            ax.plot(np.asarray(t_lag) * MS, np.asarray(t_r11), color="black", linestyle="-", linewidth=1.1,
+                    label=theory_label, zorder=1)
         if not any_data:
             ax.text(0.5, 0.5, "no data: station not reached", transform=ax.transAxes, ha="center", color="gray")
         t_s = st.station_time[i]

@@ -50,11 +50,13 @@ delta = max(0, dt - T); every exponential below decays, so nothing overflows for
 (The first bracket is the part of the phase range in which the eddy outlives the lag, phi < phi*; the second the
 part in which it ends first.) h, k1 and k2 cancel catastrophically for small arguments and are evaluated there
 from their Taylor series (20 terms below 0.1: truncation < 1e-30 relative); elsewhere directly. The result agrees
-with adaptive quadrature of E_phi to about 1e-12 (tests/test_theory.py). Limits:
+with adaptive quadrature of E_phi to 1e-15 (measured for T/tau from 1e-4 to 1e3; tests/test_theory.py asks 1e-12).
+Limits:
 
 - tau -> 0 (tracer): u = u_f, and R11(dt) = P(R > dt) = 1 - dt/T for dt < T, 0 after: a triangle;
 - tau >> T: many eddies per response time; R11 -> e^(-dt/tau), with a deviation of order T/tau near dt ~ T
-  (measured: at most 0.084 T/tau for T/tau = 0.01 to 0.1, see the tests).
+  (R11 starts with zero slope: u is differentiable): measured max |R11 - e^(-dt/tau)| = 0.29-0.33 T/tau for
+  T/tau = 0.3 down to 0.001.
 
 The engine's synchronised eddies (how to compare)
 -------------------------------------------------

@@ -191,3 +191,71 @@ def test_format_duration():
     assert format_duration(0.4213) == "0.42 s"
     assert format_duration(75) == "1 min 15 s"
     assert format_duration(float("nan")) == "?"
+
+
+# ---------------------------------------------------------------------- figures
+FIGURE_PARTICLES = 120
+
+
+@pytest.fixture(scope="module")
+def figures_run(tmp_path_factory):
+    """``puffviz figures --particles 120 --out DIR`` (with collisions): (exit code, DIR, stdout, stderr)."""
+    out = tmp_path_factory.mktemp("figures")
+    capture = pytest.MonkeyPatch()
+    stdout, stderr = io.StringIO(), io.StringIO()
+    capture.setattr("sys.stdout", stdout)
+    capture.setattr("sys.stderr", stderr)
+    try:
+        code = main(["figures", "--particles", str(FIGURE_PARTICLES), "--out", str(out)])
+    finally:
+        capture.undo()
+    return code, out, stdout.getvalue(), stderr.getvalue()
+
+
+@pytest.mark.skipif(not collisions_available(), reason="the engine has no collisions")
+def test_figures_writes_figs_1_to_4_and_the_collision_totals(figures_run):
+    code, out, stdout, stderr = figures_run
+    assert code == 0, stderr
+    for name in ("fig1.png", "fig1-log.png", "fig2.png", "fig2-log.png", "fig3.png", "fig4.png",
+                 "collisions.txt", "collisions.json", "r11-theory-copper.csv"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    assert "[8/8] copper with collisions" in stderr  # progress, run by run
+    report = json.loads((out / "collisions.json").read_text())
+    assert report["paper"]["total_binary_collisions"] == {"corn-pollen": 49769, "copper": 42307}
+    assert set(report["scenes"]) == {"hollow-glass", "corn-pollen", "glass", "copper"}
+    for name, entry in report["scenes"].items():
+        on = load_results(out / "runs" / f"{name}-collisions")
+        off = load_results(out / "runs" / name)
+        # the totals are the runs' own, the runs differ only in collisions (same seed and particles)
+        assert entry["total_binary_collisions"] == on.summary["collisions_total"] == int(on.statistics.collisions[-1])
+        assert entry["total_binary_collisions"] > 0
+        assert on.collisions_enabled and not off.collisions_enabled and off.summary["collisions_total"] == 0
+        assert on.summary["seed"] == off.summary["seed"] and on.summary["particles"] == FIGURE_PARTICLES
+        assert entry["comparable_with_paper"] is False  # 120 particles, not the paper's 12,800
+        assert entry["cpu_time_s"] > 0 and entry["wall_time_s"] > 0
+        # the same release (same lattice, same start), and the same sample grid
+        np.testing.assert_array_equal(on.statistics.mean_height[0], off.statistics.mean_height[0])
+        np.testing.assert_array_equal(on.statistics.time, off.statistics.time)
+    text = (out / "collisions.txt").read_text()
+    assert "49,769" in text and "42,307" in text and "not comparable" in text
+
+
+@pytest.mark.skipif(not collisions_available(), reason="the engine has no collisions")
+def test_figures_collision_total_matches_a_direct_run(figures_run):
+    """The copper total is what the public API gives for the same scene with collisions."""
+    _, out, _, _ = figures_run
+    scene = load_scene("copper").with_changes(particles=FIGURE_PARTICLES, collisions=True)
+    sim = scene.build()
+    sim.advance(scene.end_time())
+    report = json.loads((out / "collisions.json").read_text())
+    assert report["scenes"]["copper"]["total_binary_collisions"] == int(sim.statistics().collisions[-1])
+
+
+def test_figures_no_collisions_only_is_fig_1(tmp_path, capsys):
+    assert main(["figures", "--no-collisions-only", "--particles", "60", "--out", str(tmp_path)]) == 0
+    for name in ("fig1.png", "fig1-log.png", "r11-corn-pollen.png", "r11-copper.png"):
+        assert (tmp_path / name).is_file(), name
+    for name in ("fig2.png", "fig3.png", "fig4.png", "collisions.json"):
+        assert not (tmp_path / name).exists(), name
+    assert not (tmp_path / "runs" / "copper-collisions").exists()
+    assert load_results(tmp_path / "runs" / "copper").collisions_enabled is False

@@ -121,3 +121,23 @@ def test_calibration_time_origin_read_defensively(content, expected, tmp_path):
         path.write_text(json.dumps(content))
     origin, note = calibration_time_origin(path)
     assert origin == expected and note
+
+
+def test_r11_figure_draws_the_closed_form_per_station(runs, tmp_path):
+    from puffviz.theory import r11_at_station
+    copper = runs["copper"]
+    scene = load_scene("copper")
+    theory = [r11_at_station(scene, y) for y in copper.statistics.station_y_over_m]
+    theory[1] = None  # a station without a curve is simply left without one
+    fig = fig_r11(copper, compare=copper, theory=theory, title="Fig. 4 test")
+    for i, ax in enumerate(fig.axes):
+        solid = [l for l in ax.get_lines() if l.get_label() == "closed form, without collisions"]
+        if i == 1:
+            assert solid == []
+            continue
+        assert len(solid) == 1 and solid[0].get_linestyle() == "-" and solid[0].get_color() == "black"
+        np.testing.assert_allclose(solid[0].get_xdata(), theory[i][0] * MS)
+        np.testing.assert_allclose(solid[0].get_ydata(), theory[i][1])
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "closed form, without collisions" in labels
+    _assert_not_blank(save_figure(fig, tmp_path / "fig4.png"))
