@@ -21,6 +21,7 @@ Events at exactly t1 belong to the next block.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -39,6 +40,41 @@ COUNTER_NAMES = ("collisions", "own_events", "predictions", "root_iterations", "
 
 KIND_COLLISION = 0
 KIND_OWN = 1
+
+
+class Block(NamedTuple):
+    """One collision block in progress: what steps 1-4 built, and the event queue that step 5 consumes."""
+    p: np.ndarray            # (N, 3) positions at the block start
+    reserve: np.ndarray      # (N,) m, travel reserves
+    fast: np.ndarray         # (N,) bool, reserve above the grid's
+    fast_list: np.ndarray    # (N,) int64, indices of the fast particles (first ints[2])
+    ncell: np.ndarray        # (3,) int64
+    inv: np.ndarray          # (3,) 1/m, cells per metre
+    lo: np.ndarray           # (3,) m, grid origin of the open dimensions
+    cell_xyz: np.ndarray     # (N, 3) int64
+    cell_start: np.ndarray   # (cells + 1,) int64
+    cell_items: np.ndarray   # (N,) int64
+    pi: np.ndarray           # scratch pair lists
+    pj: np.ndarray
+    nb_start: np.ndarray     # (N + 1,) candidate partners (CSR)
+    nb_list: np.ndarray
+    ov_head: np.ndarray      # (N,) partners found during the block (linked lists)
+    ov_next: np.ndarray
+    ov_val: np.ndarray
+    n_ov: np.ndarray         # (N,) int64
+    ht: np.ndarray           # event heap: times
+    hd: np.ndarray           # event heap: kind, a, b, stamp a, stamp b
+    scal: np.ndarray         # t0, t1, d_max, r_cell, frame velocity (3)
+    ints: np.ndarray         # heap size, overflow size, number of fast particles
+
+
+@nb.njit(cache=True)
+def _empty_block(n):
+    z = np.zeros(1, np.int64)
+    return Block(np.zeros((1, 3)), np.zeros(1), np.zeros(1, np.bool_), z.copy(), np.ones(3, np.int64), np.ones(3),
+                 np.zeros(3), np.zeros((1, 3), np.int64), np.zeros(2, np.int64), z.copy(), z.copy(), z.copy(),
+                 np.zeros(2, np.int64), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(1),
+                 np.zeros((1, 5), np.int64), np.zeros(7), np.zeros(3, np.int64))
 
 
 # ---------------------------------------------------------------------------- event heap
@@ -439,11 +475,10 @@ def pair_grid(p, extent, cell, periods):
 
 
 @nb.njit(cache=True)
-def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
-    """Process every event in [t0, t1). Returns (log arrays, log length, status).
+def build_block(state, phys, t0, t1, counters):
+    """Steps 1-4 of a block [t0, t1): reserves, candidate pairs, first predictions and own events queued.
 
-    status 0: done; -2: the block is too long for the periodic box (call again with a shorter one);
-    <= -3: particle -3 - status met undefined turbulence.
+    Returns (ok, Block); not ok: the block is too long for the periodic box (build a shorter one).
     """
     n = state.t0.shape[0]
     ballistic = phys.ballistic
@@ -480,7 +515,7 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
         d_max = max(d_max, state.diameter[i])
     for c in range(3):
         if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
-            return log_t, log_i, log_j, n_log, -2
+            return False, _empty_block(n)
     counters[C_BLOCKS] += 1
     r_cell = min(r_max, 3.0 * r_sum / n)
     for i in range(n):
@@ -560,9 +595,51 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
         t_own = min(s_te[i], s_tr[i])
         if t_own < t1:
             hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
+    scal = np.array([t0, t1, d_max, r_cell, w0, w1, w2])
+    ints = np.array([hn, ov_n, n_fast])
+    return True, Block(p, reserve, fast, fast_list, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj,
+                       nb_start, nb_list, ov_head, ov_next, ov_val, n_ov, ht, hd, scal, ints)
+
+
+@nb.njit(cache=True)
+def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log):
+    """Step 5 of a block: pop and apply its events in time order while they are before ``t_stop`` (<= the block's
+    end). The block can be continued later from where it stopped, so where the caller stops does not matter.
+
+    Returns (Block, log arrays, log length, status); status <= -3: particle -3 - status met undefined turbulence.
+    """
+    n = state.t0.shape[0]
+    ballistic = phys.ballistic
+    periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
+    lat = phys.lateral_period
+    vert = phys.vertical_period
+    s_t0 = state.t0
+    s_x0 = state.x0
+    s_v0 = state.v0
+    s_a = state.a
+    s_tau = state.tau
+    s_d = state.diameter
+    s_stamp = state.stamp
+    s_te = state.t_eddy
+    s_tr = state.t_refresh
+    (p, reserve, fast, fast_list, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj, nb_start, nb_list,
+     ov_head, ov_next, ov_val, n_ov, ht, hd, scal, ints) = blk
+    t0 = scal[0]
+    t1 = scal[1]
+    d_max = scal[2]
+    r_cell = scal[3]
+    w0 = scal[4]
+    w1 = scal[5]
+    w2 = scal[6]
+    hn = ints[0]
+    ov_n = ints[1]
+    n_fast = ints[2]
+    n_pairs = 0
+    reach_cells = np.empty(3, np.int64)
+    status = 0
     # the event loop
     touched = np.empty(2, np.int64)
-    while hn > 0:
+    while hn > 0 and ht[0] < t_stop:
         t = ht[0]
         kind = hd[0, 0]
         a = hd[0, 1]
@@ -574,7 +651,8 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
             continue
         if kind == KIND_OWN:
             if not own_event(state, a, t, phys):
-                return log_t, log_i, log_j, n_log, -3 - a
+                status = -3 - a
+                break
             counters[C_OWN] += 1
             touched[0] = a
             n_touched = 1
@@ -670,41 +748,60 @@ def run_block(state, phys, t0, t1, counters, log_t, log_i, log_j, n_log):
             t_own = min(s_te[i], s_tr[i])
             if t_own < t1:
                 hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
-    return log_t, log_i, log_j, n_log, 0
+    ints[0] = hn
+    ints[1] = ov_n
+    ints[2] = n_fast
+    blk = Block(p, reserve, fast, fast_list, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj, nb_start,
+                nb_list, ov_head, ov_next, ov_val, n_ov, ht, hd, scal, ints)
+    return blk, log_t, log_i, log_j, n_log, status
 
 
 @nb.njit(cache=True)
-def run_colliding(state, phys, obs, k, k_stop, t, t_end, dt_sample, block, counters, log_t, log_i, log_j, n_log):
+def run_colliding(state, phys, obs, k, k_stop, t, t_end, dt_sample, block, counters, log_t, log_i, log_j, n_log,
+                  blk, has_blk):
     """Advance colliding particles from t to t_end, taking samples k < k_stop at k * dt_sample.
 
-    A sample whose time exceeds the current time by round-off only (3 * 0.1 > 0.3) is taken there.
+    Blocks lie on a grid fixed by the samples (each sample interval cut into equal blocks of at most ``block``),
+    not by t_end: a block cut by t_end is carried over in ``blk`` and continued by the next call, so the result
+    does not depend on how often the caller stops. A sample whose time exceeds the current time by round-off only
+    (3 * 0.1 > 0.3) is taken there.
 
-    Returns (next sample index, log arrays, log length, status); status <= -3 names a bad particle (-3 - index).
+    Returns (next sample index, log arrays, log length, block, block in progress, status);
+    status <= -3 names a bad particle (-3 - index).
     """
+    n_sub = max(1, int(math.ceil(dt_sample / block * (1.0 - 1e-12))))
+    sub = dt_sample / n_sub
     while True:
+        if has_blk:
+            t_stop = min(t_end, blk.scal[1])
+            blk, log_t, log_i, log_j, n_log, status = process_block(state, phys, blk, t_stop, counters, log_t,
+                                                                     log_i, log_j, n_log)
+            if status < 0:
+                return k, log_t, log_i, log_j, n_log, blk, has_blk, status
+            if t_stop >= blk.scal[1]:
+                has_blk = False
+                t = blk.scal[1]
+            else:
+                return k, log_t, log_i, log_j, n_log, blk, has_blk, 0     # t_end inside the block: carry it over
         if k < k_stop and k * dt_sample <= t + 1e-12 * abs(t):
             sample_pass(state, phys, obs, k, k * dt_sample, False)
             obs.collisions[k] = counters[C_COLLISIONS]
             k += 1
             continue
-        t_stop = t_end
-        if k < k_stop and k * dt_sample < t_stop:
-            t_stop = k * dt_sample
-        if not t < t_stop - 1e-12 * abs(t_stop):
-            t = max(t, t_stop)   # within round-off of the stop: nothing can happen in between
-        if not t < t_stop:
-            return k, log_t, log_i, log_j, n_log, 0
-        span = block
+        if not t < t_end:
+            return k, log_t, log_i, log_j, n_log, blk, has_blk, 0
+        # the next block: up to the next boundary of the fixed grid after t
+        t_prev = (k - 1) * dt_sample
+        m = int(math.floor((t - t_prev) / sub * (1.0 + 1e-12))) + 1
+        t1 = k * dt_sample if m >= n_sub else t_prev + m * sub
+        if not t1 > t:
+            t1 = k * dt_sample
         while True:
-            t1 = min(t + span, t_stop)
-            log_t, log_i, log_j, n_log, status = run_block(state, phys, t, t1, counters, log_t, log_i, log_j,
-                                                           n_log)
-            if status != -2:
+            ok, blk = build_block(state, phys, t, t1, counters)
+            if ok:
                 break
-            span = 0.5 * (t1 - t)   # too long for the periodic box: the reserves must stay well below a period
-        if status < 0:
-            return k, log_t, log_i, log_j, n_log, status
-        t = t1
+            t1 = t + 0.5 * (t1 - t)   # too long for the periodic box: the reserves must stay well below a period
+        has_blk = True
 
 
 class Collider:
@@ -712,6 +809,8 @@ class Collider:
 
     def __init__(self, sim):
         self.sim = sim
+        self.block = _empty_block(1)
+        self.block_in_progress = False
         self.counters = np.zeros(N_COUNTERS, np.int64)
         self.log_t = np.zeros(1024)
         self.log_i = np.zeros(1024, np.int64)
@@ -720,9 +819,10 @@ class Collider:
 
     def run(self, k, k_stop, t_end):
         sim = self.sim
-        k, self.log_t, self.log_i, self.log_j, self.n_log, status = run_colliding(
-            sim._state, sim._phys, sim._obs, k, k_stop, sim._time, t_end, sim.params.sample_interval,
-            sim.params.collision_block, self.counters, self.log_t, self.log_i, self.log_j, self.n_log)
+        (k, self.log_t, self.log_i, self.log_j, self.n_log, self.block, self.block_in_progress,
+         status) = run_colliding(sim._state, sim._phys, sim._obs, k, k_stop, sim._time, t_end,
+                                 sim.params.sample_interval, sim.params.collision_block, self.counters, self.log_t,
+                                 self.log_i, self.log_j, self.n_log, self.block, self.block_in_progress)
         if status < 0:
             raise RuntimeError(sim._undefined_turbulence(-3 - status))
         return k
