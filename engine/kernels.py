@@ -1,11 +1,14 @@
 """Kernels shared by both drivers: particle-own events and the statistics pass at a sample time."""
 
+import math
+
 import numba as nb
 import numpy as np
 
 from .eddies import new_eddy
-from .motion import move_to, position_velocity, set_drag
-from .stats import NCHUNK, NQ, add_moments
+from .motion import move_to, set_drag, trajectory_point
+from .stats import (NCHUNK, NQ, Q_DX, Q_DY, Q_DY2, Q_DZ, Q_N, Q_U2, Q_UX, Q_UY, Q_UY2, Q_UZ, Q_X2, Q_Y,
+                    Q_Y2)
 
 
 @nb.njit(cache=True)
@@ -75,23 +78,69 @@ def sample_pass(state, phys, obs, k, t, advance):
     for st in range(n_st):
         if obs.station_k[st] >= 0 and k - obs.station_k[st] < n_lag:
             lags[st] = k - obs.station_k[st]
+    t0 = state.t0
+    x0 = state.x0
+    v0 = state.v0
+    a = state.a
+    tau = state.tau
+    species = state.species
+    x_release = state.x_release
+    t_eddy = state.t_eddy
+    t_refresh = state.t_refresh
+    ballistic = phys.ballistic
     any_lag = False
     for st in range(n_st):
         any_lag = any_lag or lags[st] >= 0
     for c in nb.prange(NCHUNK):
-        x = np.empty(3)
-        v = np.empty(3)
         mom = buf[c]
         for i in range(c * n // NCHUNK, (c + 1) * n // NCHUNK):
-            if advance and min(state.t_eddy[i], state.t_refresh[i]) < t:
+            if advance and min(t_eddy[i], t_refresh[i]) < t:
                 if not own_events_before(state, i, t, phys):
                     bad[c] = i
-            position_velocity(state, i, t, phys.ballistic, x, v)
-            add_moments(mom, state, i, x, v)
+            # the trajectory at t (engine/motion.py), written out here: this loop runs N times per sample and a
+            # call per particle would cost more than the arithmetic
+            s = t - t0[i]
+            if ballistic:
+                vx = v0[i, 0] + a[i, 0] * s
+                vy = v0[i, 1] + a[i, 1] * s
+                vz = v0[i, 2] + a[i, 2] * s
+                x = x0[i, 0] + v0[i, 0] * s + 0.5 * a[i, 0] * s * s
+                y = x0[i, 1] + v0[i, 1] * s + 0.5 * a[i, 1] * s * s
+                z = x0[i, 2] + v0[i, 2] * s + 0.5 * a[i, 2] * s * s
+            else:
+                ti = tau[i]
+                em1 = -math.expm1(-s / ti)
+                decay = 1.0 - em1
+                bx = v0[i, 0] - a[i, 0]
+                by = v0[i, 1] - a[i, 1]
+                bz = v0[i, 2] - a[i, 2]
+                x = x0[i, 0] + a[i, 0] * s + bx * ti * em1
+                y = x0[i, 1] + a[i, 1] * s + by * ti * em1
+                z = x0[i, 2] + a[i, 2] * s + bz * ti * em1
+                vx = a[i, 0] + bx * decay
+                vy = a[i, 1] + by * decay
+                vz = a[i, 2] + bz * decay
+            sp = species[i]
+            dx = x - x_release[i, 0]
+            dy = y - x_release[i, 1]
+            dz = z - x_release[i, 2]
+            mom[sp, Q_N] += 1.0
+            mom[sp, Q_Y] += y
+            mom[sp, Q_Y2] += y * y
+            mom[sp, Q_X2] += dx * dx + dz * dz
+            mom[sp, Q_UX] += vx
+            mom[sp, Q_UZ] += vz
+            mom[sp, Q_U2] += vx * vx + vz * vz
+            mom[sp, Q_UY] += vy
+            mom[sp, Q_UY2] += vy * vy
+            mom[sp, Q_DX] += dx
+            mom[sp, Q_DZ] += dz
+            mom[sp, Q_DY] += dy
+            mom[sp, Q_DY2] += dy * dy
             if any_lag:
                 for st in range(n_st):
                     if lags[st] >= 0:
-                        rbuf[c, st, state.species[i]] += v[0] * uref[st, i, 0] + v[2] * uref[st, i, 1]
+                        rbuf[c, st, sp] += vx * uref[st, i, 0] + vz * uref[st, i, 1]
     obs.times[k] = t
     obs.moments[k] = buf.sum(axis=0)
     for st in range(n_st):
@@ -118,11 +167,17 @@ def start_station(state, phys, obs, st, t):
     n_species = obs.moments.shape[1]
     rbuf = np.zeros((NCHUNK, n_species))
     uref = obs.uref[st]  # hoisted: writes through a tuple attribute inside prange do not persist
+    t0 = state.t0
+    x0 = state.x0
+    v0 = state.v0
+    a = state.a
+    tau = state.tau
+    ballistic = phys.ballistic
     for c in nb.prange(NCHUNK):
         x = np.empty(3)
         v = np.empty(3)
         for i in range(c * n // NCHUNK, (c + 1) * n // NCHUNK):
-            position_velocity(state, i, t, phys.ballistic, x, v)
+            trajectory_point(t0, x0, v0, a, tau, i, t, ballistic, x, v)
             uref[i, 0] = v[0]
             uref[i, 1] = v[2]
             rbuf[c, state.species[i]] += v[0] * v[0] + v[2] * v[2]

@@ -43,24 +43,33 @@ def point(x0, v0, a, tau, ballistic, s):
 
 
 @nb.njit(cache=True)
-def position_velocity(state, i, t, ballistic, out_x, out_v):
-    """Write particle ``i``'s position and velocity at time ``t`` into ``out_x``, ``out_v`` (length 3)."""
-    s = t - state.t0[i]
+def trajectory_point(t0, x0, v0, a, tau, i, t, ballistic, out_x, out_v):
+    """Write particle ``i``'s position and velocity at time ``t`` into ``out_x``, ``out_v`` (length 3).
+
+    Takes the State's arrays, not the State: evaluated for every particle at every sample, the call must stay cheap.
+    """
+    s = t - t0[i]
     if ballistic:
         for c in range(3):
-            a = state.a[i, c]
-            v0 = state.v0[i, c]
-            out_x[c] = state.x0[i, c] + v0 * s + 0.5 * a * s * s
-            out_v[c] = v0 + a * s
+            ac = a[i, c]
+            vc = v0[i, c]
+            out_x[c] = x0[i, c] + vc * s + 0.5 * ac * s * s
+            out_v[c] = vc + ac * s
         return
-    tau = state.tau[i]
-    em1 = -math.expm1(-s / tau)   # one exponential serves the three components
+    ti = tau[i]
+    em1 = -math.expm1(-s / ti)   # one exponential serves the three components
     decay = 1.0 - em1
     for c in range(3):
-        a = state.a[i, c]
-        b = state.v0[i, c] - a
-        out_x[c] = state.x0[i, c] + a * s + b * tau * em1
-        out_v[c] = a + b * decay
+        ac = a[i, c]
+        b = v0[i, c] - ac
+        out_x[c] = x0[i, c] + ac * s + b * ti * em1
+        out_v[c] = ac + b * decay
+
+
+@nb.njit(cache=True)
+def position_velocity(state, i, t, ballistic, out_x, out_v):
+    """Particle ``i``'s position and velocity at time ``t`` (see :func:`trajectory_point`)."""
+    trajectory_point(state.t0, state.x0, state.v0, state.a, state.tau, i, t, ballistic, out_x, out_v)
 
 
 @nb.njit(cache=True)

@@ -1,40 +1,19 @@
 """Streaming statistics: sums over particles at each sample time, never whole trajectories.
 
+The sums are taken in engine/kernels.py (sample_pass); this module names them and derives the statistics.
+
 At each sample time t_k = k * sample_interval the engine adds, per species, the moments listed below. R11 at a station
 starts at the first sample at which the puff's mean height has reached the station (t_s); the lateral velocities of
 every particle at t_s are kept (one (N, 2) array per station) and each later sample inside the lag window adds
 sum u_p(t_s + lag) u_p(t_s) over particles and both lateral components.
 """
 
-import numba as nb
 import numpy as np
 
 # moment columns
 Q_N, Q_Y, Q_Y2, Q_X2, Q_UX, Q_UZ, Q_U2, Q_UY, Q_UY2, Q_DX, Q_DZ, Q_DY, Q_DY2 = range(13)
 NQ = 13
 NCHUNK = 64  # fixed partition of the particles, so sums do not depend on the number of threads
-
-
-@nb.njit(cache=True, inline="always")
-def add_moments(buf, state, i, x, v):
-    """Add particle ``i`` (position ``x``, velocity ``v``) to the moment row ``buf[species]``."""
-    s = state.species[i]
-    dx = x[0] - state.x_release[i, 0]
-    dy = x[1] - state.x_release[i, 1]
-    dz = x[2] - state.x_release[i, 2]
-    buf[s, Q_N] += 1.0
-    buf[s, Q_Y] += x[1]
-    buf[s, Q_Y2] += x[1] * x[1]
-    buf[s, Q_X2] += dx * dx + dz * dz
-    buf[s, Q_UX] += v[0]
-    buf[s, Q_UZ] += v[2]
-    buf[s, Q_U2] += v[0] * v[0] + v[2] * v[2]
-    buf[s, Q_UY] += v[1]
-    buf[s, Q_UY2] += v[1] * v[1]
-    buf[s, Q_DX] += dx
-    buf[s, Q_DZ] += dz
-    buf[s, Q_DY] += dy
-    buf[s, Q_DY2] += dy * dy
 
 
 def derived(moments):
