@@ -39,6 +39,8 @@ from typing import Callable
 
 import numpy as np
 
+from . import movie
+
 TARGET_WARM_S = 0.3  # issue 2: warm copper run without collisions, on the project's 2-core machine
 SNYDER_LUMLEY = ("hollow-glass", "corn-pollen", "glass", "copper")
 
@@ -709,6 +711,7 @@ def _plot_drag(path: Path, sp, lifetime, n_time) -> str:
 SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
     "copper": ("the copper scene without collisions: cold and warm wall time", section_copper),
     "drag-refresh": ("drag refresh interval: error against solve_ivp and cost", section_drag_refresh),
+    "movie": ("puffviz movie: frames per second at 1280x720, share of time simulating", movie.section_movie),
 }
 
 

@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import bench, calibrate
+from . import bench, calibrate, movie
 from .progress import Progress, format_duration
 
 SIMULATED_CHUNK = 0.010  # s of simulated time between progress-bar updates
@@ -430,6 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     calibrate.register(sub)
     bench.register(sub)
+    movie.register(sub)  # movie and export
     return parser
 
 
