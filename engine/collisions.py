@@ -137,31 +137,31 @@ def _heap_pop(ht, hd, n):
 
 
 # ---------------------------------------------------------------------------- reserves
-@nb.njit(cache=True, inline="always")
-def _travel_bound(state, i, t, w0, w1, w2, span, ballistic):
+@nb.njit(cache=True)
+def _travel_bound(t0, v0, a, tau, i, t, w0, w1, w2, span, ballistic):
     """Upper bound of |x_i(t+s) - x_i(t) - W s| for 0 <= s <= span along i's current trajectory (re-based or not)."""
-    s = t - state.t0[i]
+    s = t - t0[i]
     if ballistic:
         dv2 = 0.0
         acc2 = 0.0
         for c in range(3):
-            v = state.v0[i, c] + state.a[i, c] * s
+            v = v0[i, c] + a[i, c] * s
             w = w0 if c == 0 else (w1 if c == 1 else w2)
             dv2 += (v - w) ** 2
-            acc2 += state.a[i, c] ** 2
+            acc2 += a[i, c] ** 2
         return math.sqrt(dv2) * span + 0.5 * math.sqrt(acc2) * span * span
-    tau = state.tau[i]
-    decay = math.exp(-s / tau)
+    ti = tau[i]
+    decay = math.exp(-s / ti)
     dv2 = 0.0
     slip2 = 0.0
     for c in range(3):
-        a = state.a[i, c]
-        v = a + (state.v0[i, c] - a) * decay
+        ac = a[i, c]
+        v = ac + (v0[i, c] - ac) * decay
         w = w0 if c == 0 else (w1 if c == 1 else w2)
         dv2 += (v - w) ** 2
-        slip2 += (a - v) ** 2
+        slip2 += (ac - v) ** 2
     # x - x(t) - W s = (v - W) s + (a - v)(s - tau (1 - e^(-s/tau))), both terms monotone in s
-    lag = span + tau * math.expm1(-span / tau)
+    lag = span + ti * math.expm1(-span / ti)
     return math.sqrt(dv2) * span + math.sqrt(slip2) * max(lag, 0.0)
 
 
@@ -180,13 +180,13 @@ def _cell_index(p, lo, inv, n, period):
     return k
 
 
-@nb.njit(cache=True, inline="always")
-def _is_candidate(state, p, reserve, periods, i, j):
+@nb.njit(cache=True)
+def _is_candidate(diameter, p, reserve, periods, i, j):
     d2 = 0.0
     for c in range(3):
         d = _image(p[j, c] - p[i, c], periods[c])
         d2 += d * d
-    cut = 0.5 * (state.diameter[i] + state.diameter[j]) + reserve[i] + reserve[j]
+    cut = 0.5 * (diameter[i] + diameter[j]) + reserve[i] + reserve[j]
     return d2 <= cut * cut
 
 
@@ -210,7 +210,7 @@ def _wrap(c, n, periodic):
 
 
 @nb.njit(cache=True)
-def _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells, skip_near,
+def _scan_far(diameter, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells, skip_near,
               pi, pj, n_pairs):
     """Slow candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
 
@@ -261,7 +261,7 @@ def _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cel
                         continue
                     if fast[j]:
                         continue
-                    if not _is_candidate(state, p, reserve, periods, i, j):
+                    if not _is_candidate(diameter, p, reserve, periods, i, j):
                         continue
                     if n_pairs == pi.shape[0]:
                         pi, pj = _grow_pairs(pi, pj, n_pairs)
@@ -507,8 +507,8 @@ def build_block(state, phys, t0, t1, counters):
     d_max = 0.0
     lag = np.empty(n)   # bound of |x_i(t) - p_i - v_i(t0) (t - t0)| over the block: the curvature of the path
     for i in range(n):
-        lag[i] = _travel_bound(state, i, t0, vel[i, 0], vel[i, 1], vel[i, 2], span, ballistic)
-        r = 1.02 * _travel_bound(state, i, t0, w0, w1, w2, span, ballistic) + 1e-12 * state.diameter[i]
+        lag[i] = _travel_bound(s_t0, s_v0, s_a, s_tau, i, t0, vel[i, 0], vel[i, 1], vel[i, 2], span, ballistic)
+        r = 1.02 * _travel_bound(s_t0, s_v0, s_a, s_tau, i, t0, w0, w1, w2, span, ballistic) + 1e-12 * s_d[i]
         reserve[i] = r
         r_sum += r
         r_max = max(r_max, r)
@@ -539,11 +539,11 @@ def build_block(state, phys, t0, t1, counters):
         reach = d_max + reserve[i] + r_cell
         for c in range(3):
             reach_cells[c] = int(math.ceil(reach * inv[c]))
-        pi, pj, n_pairs = _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i,
+        pi, pj, n_pairs = _scan_far(s_d, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i,
                                     reach_cells, True, pi, pj, n_pairs)
         for g in range(f + 1, n_fast):
             j = fast_list[g]
-            if _cells_near(cell_xyz, ncell, periods, i, j) or not _is_candidate(state, p, reserve, periods, i, j):
+            if _cells_near(cell_xyz, ncell, periods, i, j) or not _is_candidate(s_d, p, reserve, periods, i, j):
                 continue
             if n_pairs == pi.shape[0]:
                 pi, pj = _grow_pairs(pi, pj, n_pairs)
@@ -696,7 +696,7 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
             for c in range(3):
                 w = w0 if c == 0 else (w1 if c == 1 else w2)
                 off2 += (state.x0[i, c] - p[i, c] - w * (t - t0)) ** 2   # x0 is at time t (re-based)
-            need = math.sqrt(off2) + _travel_bound(state, i, t, w0, w1, w2, t1 - t, ballistic)
+            need = math.sqrt(off2) + _travel_bound(s_t0, s_v0, s_a, s_tau, i, t, w0, w1, w2, t1 - t, ballistic)
             if need > reserve[i]:
                 reserve[i] = 1.5 * need
                 if not fast[i]:
@@ -708,11 +708,11 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
                 for c in range(3):
                     reach_cells[c] = int(math.ceil(reach * inv[c]))
                 m0 = n_pairs
-                pi, pj, n_pairs = _scan_far(state, p, reserve, fast, periods, ncell, cell_xyz, cell_start,
+                pi, pj, n_pairs = _scan_far(s_d, p, reserve, fast, periods, ncell, cell_xyz, cell_start,
                                             cell_items, i, reach_cells, False, pi, pj, n_pairs)
                 for f in range(n_fast):
                     j = fast_list[f]
-                    if j != i and _is_candidate(state, p, reserve, periods, i, j):
+                    if j != i and _is_candidate(s_d, p, reserve, periods, i, j):
                         if n_pairs == pi.shape[0]:
                             pi, pj = _grow_pairs(pi, pj, n_pairs)
                         pi[n_pairs] = i
