@@ -708,10 +708,17 @@ def _plot_drag(path: Path, sp, lifetime, n_time) -> str:
 
 
 # ---------------------------------------------------------------------- registry, report, command line
+from . import bench_collisions  # noqa: E402  (its sections use the helpers above)
+
 SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
     "copper": ("the copper scene without collisions: cold and warm wall time", section_copper),
     "drag-refresh": ("drag refresh interval: error against solve_ivp and cost", section_drag_refresh),
     "movie": ("puffviz movie: frames per second at 1280x720, share of time simulating", movie.section_movie),
+    "collisions": ("the copper scene with collisions: cold and warm, events per second",
+                   bench_collisions.section_collisions),
+    "neighbours": ("neighbour search: the engine's cell grid against cKDTree and freud",
+                   bench_collisions.section_neighbours),
+    "scaling": ("time per simulated second from 10^3 to 10^6 particles", bench_collisions.section_scaling),
 }
 
 
