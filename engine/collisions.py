@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .contact import _image, contact_time, resolve
+from .contact import MAX_ITERATIONS, _image, contact_time, resolve
 from .kernels import own_event, sample_pass
 from .kernels_snapshot import evaluate_all_serial
 from .motion import move_to, set_drag
@@ -37,9 +37,11 @@ from .motion import move_to, set_drag
 N_COUNTERS = 10
 COUNTER_NAMES = ("collisions", "own_events", "predictions", "root_iterations", "root_failures", "reserve_requeries",
                  "blocks", "non_approaching_contacts", "candidate_pairs", "excluded_without_prediction")
+# root_failures counts contact searches that stopped undecided after MAX_ITERATIONS steps and were resumed later
 
 KIND_COLLISION = 0
 KIND_OWN = 1
+KIND_RECHECK = 2   # a contact search that stopped undecided: resume it at its time
 
 
 class Block(NamedTuple):
@@ -317,8 +319,10 @@ def _predict_into(t0, x0, v0, a, tau, diameter, stamp, ballistic, lat, vert, i, 
     counters[C_PREDICTIONS] += 1
     if its < 0:
         counters[C_ROOT_FAILURES] += 1
-    else:
-        counters[C_ITERATIONS] += its
+        counters[C_ITERATIONS] += MAX_ITERATIONS
+        hn = _heap_push(ht, hd, hn, tc, KIND_RECHECK, i, j, stamp[i], stamp[j])
+        return hn
+    counters[C_ITERATIONS] += its
     if tc < t1:
         hn = _heap_push(ht, hd, hn, tc, KIND_COLLISION, i, j, stamp[i], stamp[j])
     return hn
@@ -649,6 +653,13 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
         hn = _heap_pop(ht, hd, hn)
         if s_stamp[a] != sa:
             continue
+        if kind == KIND_RECHECK:
+            if s_stamp[b] == sb:
+                if hn + 1 > ht.shape[0]:
+                    ht, hd = _heap_grow(ht, hd)
+                hn = _predict_into(s_t0, s_x0, s_v0, s_a, s_tau, s_d, s_stamp, ballistic, lat, vert, a, b, t, t1,
+                                   counters, ht, hd, hn)
+            continue
         if kind == KIND_OWN:
             if not own_event(state, a, t, phys):
                 status = -3 - a
@@ -756,33 +767,41 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
     return blk, log_t, log_i, log_j, n_log, status
 
 
+# block length control: lengthen while the blocks find few candidate pairs per particle, shorten when many
+PAIRS_LOW = 0.3
+PAIRS_HIGH = 0.8
+
+
 @nb.njit(cache=True)
 def run_colliding(state, phys, obs, k, k_stop, t, t_end, dt_sample, block, counters, log_t, log_i, log_j, n_log,
-                  blk, has_blk):
+                  blk, has_blk, ctl):
     """Advance colliding particles from t to t_end, taking samples k < k_stop at k * dt_sample.
 
-    Blocks lie on a grid fixed by the samples (each sample interval cut into equal blocks of at most ``block``),
-    not by t_end: a block cut by t_end is carried over in ``blk`` and continued by the next call, so the result
-    does not depend on how often the caller stops. A sample whose time exceeds the current time by round-off only
-    (3 * 0.1 > 0.3) is taken there.
+    A block is built at the end of the previous one and may span samples (its events are processed up to each sample
+    time, the sample is taken, and the block goes on). Its length ctl[0] adapts to the work: longer while blocks find
+    fewer than PAIRS_LOW candidate pairs per particle, shorter above PAIRS_HIGH, never above ``block``
+    (Params.collision_block). Nothing here depends on t_end: a block cut by t_end is carried over in ``blk`` and
+    continued by the next call, so the result does not depend on how often the caller stops. A sample whose time
+    exceeds the current time by round-off only (3 * 0.1 > 0.3) is taken there.
 
     Returns (next sample index, log arrays, log length, block, block in progress, status);
     status <= -3 names a bad particle (-3 - index).
     """
-    n_sub = max(1, int(math.ceil(dt_sample / block * (1.0 - 1e-12))))
-    sub = dt_sample / n_sub
+    n = state.t0.shape[0]
     while True:
         if has_blk:
             t_stop = min(t_end, blk.scal[1])
-            blk, log_t, log_i, log_j, n_log, status = process_block(state, phys, blk, t_stop, counters, log_t,
-                                                                     log_i, log_j, n_log)
-            if status < 0:
-                return k, log_t, log_i, log_j, n_log, blk, has_blk, status
-            if t_stop >= blk.scal[1]:
+            if k < k_stop:
+                t_stop = min(t_stop, k * dt_sample)
+            if t_stop > t:
+                blk, log_t, log_i, log_j, n_log, status = process_block(state, phys, blk, t_stop, counters, log_t,
+                                                                         log_i, log_j, n_log)
+                if status < 0:
+                    return k, log_t, log_i, log_j, n_log, blk, has_blk, status
+                t = t_stop
+            if t >= blk.scal[1]:
                 has_blk = False
                 t = blk.scal[1]
-            else:
-                return k, log_t, log_i, log_j, n_log, blk, has_blk, 0     # t_end inside the block: carry it over
         if k < k_stop and k * dt_sample <= t + 1e-12 * abs(t):
             sample_pass(state, phys, obs, k, k * dt_sample, False)
             obs.collisions[k] = counters[C_COLLISIONS]
@@ -790,17 +809,22 @@ def run_colliding(state, phys, obs, k, k_stop, t, t_end, dt_sample, block, count
             continue
         if not t < t_end:
             return k, log_t, log_i, log_j, n_log, blk, has_blk, 0
-        # the next block: up to the next boundary of the fixed grid after t
-        t_prev = (k - 1) * dt_sample
-        m = int(math.floor((t - t_prev) / sub * (1.0 + 1e-12))) + 1
-        t1 = k * dt_sample if m >= n_sub else t_prev + m * sub
-        if not t1 > t:
-            t1 = k * dt_sample
+        if has_blk:
+            continue
+        span = min(ctl[0], block)
         while True:
-            ok, blk = build_block(state, phys, t, t1, counters)
+            pairs_before = counters[C_PAIRS]
+            ok, blk = build_block(state, phys, t, t + span, counters)
             if ok:
                 break
-            t1 = t + 0.5 * (t1 - t)   # too long for the periodic box: the reserves must stay well below a period
+            span *= 0.5   # too long for the periodic box: the reserves must stay well below a period
+        per_particle = (counters[C_PAIRS] - pairs_before) / n
+        if per_particle < PAIRS_LOW:
+            ctl[0] = min(span * 1.25, block)
+        elif per_particle > PAIRS_HIGH:
+            ctl[0] = span * 0.8
+        else:
+            ctl[0] = span
         has_blk = True
 
 
@@ -811,6 +835,7 @@ class Collider:
         self.sim = sim
         self.block = _empty_block(1)
         self.block_in_progress = False
+        self.control = np.array([min(5e-4, sim.params.collision_block)])   # s, the next block's length
         self.counters = np.zeros(N_COUNTERS, np.int64)
         self.log_t = np.zeros(1024)
         self.log_i = np.zeros(1024, np.int64)
@@ -822,7 +847,8 @@ class Collider:
         (k, self.log_t, self.log_i, self.log_j, self.n_log, self.block, self.block_in_progress,
          status) = run_colliding(sim._state, sim._phys, sim._obs, k, k_stop, sim._time, t_end,
                                  sim.params.sample_interval, sim.params.collision_block, self.counters, self.log_t,
-                                 self.log_i, self.log_j, self.n_log, self.block, self.block_in_progress)
+                                 self.log_i, self.log_j, self.n_log, self.block, self.block_in_progress,
+                                 self.control)
         if status < 0:
             raise RuntimeError(sim._undefined_turbulence(-3 - status))
         return k

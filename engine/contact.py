@@ -22,9 +22,10 @@ import math
 
 import numba as nb
 
-# contact is declared when the gap is below GAP_TOLERANCE * sigma (1e-10: far below any physical scale, far above
-# the round-off of positions of order 1 m carried in double precision)
-GAP_TOLERANCE = 1e-10
+# contact is declared when the gap is below GAP_TOLERANCE * sigma. Near the root the safe steps converge like
+# Newton's method, so a tight tolerance costs one or two more steps; where round-off of positions (of order 1 m in
+# double precision) exceeds it, the step that crosses the root sees f < 0 while approaching and stops there.
+GAP_TOLERANCE = 1e-14
 MAX_ITERATIONS = 100000
 
 
@@ -103,10 +104,14 @@ def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, 
 
     Arrays as in State (t0, x0, v0, a, tau, diameter); periods 0 for open dimensions.
     Returns (time, iterations). A pair already touching or overlapping and approaching at t_start returns t_start.
+    iterations = -1: the search stopped after MAX_ITERATIONS steps at the returned time, before which there is no
+    contact; it must be resumed from there (the collision engine queues it as a re-check event).
     """
     sigma = 0.5 * (diameter[i] + diameter[j])
     sigma2 = sigma * sigma
-    f_tol = 2.0 * GAP_TOLERANCE * sigma2
+    # the tolerance, but never below the round-off of f = |Dx|² - sigma² for positions of this magnitude
+    scale = abs(x0[i, 0]) + abs(x0[i, 1]) + abs(x0[i, 2]) + abs(x0[j, 0]) + abs(x0[j, 1]) + abs(x0[j, 2])
+    f_tol = max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 64.0 * 2.220446049250313e-16 * scale)
     ti = tau[i]
     tj = tau[j]
     t = t_start
@@ -128,28 +133,30 @@ def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, 
         xb = math.sqrt(dx2) + vb * remaining
         # f'' = 2 (|Dv|² + Dx.Da) >= -2 |Dx| |Da| >= -F2: only the negative side limits a safe step
         f2 = 2.0 * xb * ab
-        if f <= f_tol:
-            if fp < 0.0:
-                return t, it          # touching (within tolerance) and approaching: contact now
-            if f <= 0.0:
-                # overlapping but not approaching: f' stays >= 0 for at least f'/F2
-                h = fp / f2 if f2 > 0.0 else math.inf
-                h = max(h, 1e-12 * remaining + 1e-300)
-            else:
-                # inside the tolerance band, not approaching: the same rule
-                h = fp / f2 if f2 > 0.0 else math.inf
-                h = max(h, 1e-12 * remaining + 1e-300)
-        else:
+        if f <= f_tol and fp < 0.0:
+            return t, it              # touching (within tolerance) and approaching: contact now
+        if f > 0.0:
+            # apart: no root before the first root of the lower bound f + f' h - F2 h²/2
             if f2 > 0.0:
-                h = (fp + math.sqrt(fp * fp + 2.0 * f2 * f)) / f2
+                root = math.sqrt(fp * fp + 2.0 * f2 * f)
+                # (f' + root) / F2, written without the cancellation of f' + root when f' < 0 (approaching)
+                h = (fp + root) / f2 if fp >= 0.0 else 2.0 * f / (root - fp)
             elif fp < 0.0:
                 h = f / -fp
             else:
                 return math.inf, it
+        else:
+            # touching or overlapping, not approaching: f' >= f'(t) - F2 h stays >= 0 for h <= f'/F2, and the pair
+            # can only come back into contact after 2 f'/F2 (the lower bound of f returns to 0). A pair at rest
+            # relative to each other moves on by a tiny floor step, over which the overlap can grow by at most
+            # F2 h²/2 (far below round-off).
+            h = 2.0 * fp / f2 if f2 > 0.0 else math.inf
+            h = max(h, 1e-9 * remaining + 1e-300)
         if not h < remaining:
             return math.inf, it
-        t += h
-    return math.inf, -1
+        # a step below the clock's round-off would not move t
+        t += max(h, 4.0 * 2.220446049250313e-16 * abs(t))
+    return t, -1   # not decided within MAX_ITERATIONS: no contact before t; the caller resumes the search there
 
 
 @nb.njit(cache=True)

@@ -53,8 +53,8 @@ class Params:
             (+1 perfectly rough, -1 smooth, 0 sticking).  rotation: carry angular velocities (needed unless beta = -1).
         inelastic_threshold: m/s. A collision whose normal approach speed is below this is made elastic, so that
             pairs pressed together with e < 1 cannot collide endlessly in finite time. Irrelevant for e = 1.
-        collision_block: s, the longest time window over which candidate pairs are found at once (a speed setting;
-            results do not depend on it beyond round-off).
+        collision_block: s, the longest time window over which candidate pairs are found at once (the engine adapts
+            the window to the work below this; a speed setting: results do not depend on it beyond round-off).
         record_collisions: keep a log (time, i, j) of every collision.
     Domain
         lateral_period: m, period W in x and z; None = unbounded.  vertical_period: m; None = unbounded.
@@ -92,7 +92,7 @@ class Params:
     # --- collisions
     rotation: bool = True
     inelastic_threshold: float = 1e-7
-    collision_block: float = 5e-4
+    collision_block: float = 4e-3
     # --- observation
     sample_interval: float = 1e-3
     stations: tuple = (41.0, 73.0, 171.0)
