@@ -8,7 +8,6 @@ traceback). Subcommands living in other modules (``calibrate``, ``bench``) add t
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import os
 import sys
@@ -76,21 +75,10 @@ def _load_scene(name: str):
         raise UsageError(f"--scene: {err}") from None
 
 
-def collisions_available() -> bool:
-    """Whether this engine implements collisions (engine/collisions.py)."""
-    return importlib.util.find_spec("engine.collisions") is not None
-
-
 def _configure(scene, particles=None, seed=None, collisions=None):
     """The scene with the command-line overrides; ``collisions`` None follows the scene file."""
     from .scenes import SceneError
     wanted = scene.params.collisions if collisions is None else collisions
-    if wanted and not collisions_available():
-        if collisions:
-            raise UsageError("--collisions: this engine does not implement collisions yet; run with --no-collisions")
-        print(f"note: scene {scene.name!r} asks for collisions, which this engine does not implement yet; "
-              f"running without them (as with --no-collisions)", file=sys.stderr)
-        wanted = False
     for flag, key, value in (("--particles", "particles", particles), ("--seed", "seed", seed)):
         if value is not None:
             try:
@@ -300,9 +288,6 @@ def cmd_figures(args) -> int:
     from .results import save_results
     out = writable_dir(args.out)
     with_collisions = not args.no_collisions_only
-    if with_collisions and not collisions_available():
-        raise UsageError("--no-collisions-only: this engine does not implement collisions yet; "
-                         "run with --no-collisions-only for Fig. 1")
     n_runs = len(FIG1_SCENES) * (2 if with_collisions else 1)
     step = 0
     scenes, results, infos_off = {}, {}, {}

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from puffviz.cli import collisions_available, dispersion_from, main
+from puffviz.cli import dispersion_from, main
 from puffviz.progress import Progress, format_duration
 from puffviz.results import RESULT_FILES, load_results, read_csv
 from puffviz.scenes import load_scene
@@ -144,21 +144,12 @@ def test_unwritable_out_dir_exits_2(tmp_path, capsys):
     assert "--out" in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
-@pytest.mark.skipif(collisions_available(), reason="the engine has collisions")
-def test_collisions_flag_without_collisions_in_the_engine(tmp_path, capsys):
-    assert main(["run", "--scene", "copper", "--particles", "10", "--collisions", "--out", str(tmp_path)]) == 2
-    err = capsys.readouterr().err
-    assert "--collisions" in err and len(err.strip().splitlines()) == 1
-
-
 def test_default_collisions_follow_the_scene(tmp_path, capsys):
-    """Without the flag, collisions are as the scene file says (on), or off with a note while the engine lacks them."""
+    """Without the flag, collisions are as the scene file says (on)."""
     assert load_scene("copper").params.collisions is True
     assert main(["run", "--scene", "copper", "--particles", "20", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["collisions_enabled"] is collisions_available()
-    if not collisions_available():
-        assert "--no-collisions" in capsys.readouterr().err
+    assert summary["collisions_enabled"] is True
 
 
 def test_help_exits_0(capsys):
@@ -212,7 +203,6 @@ def figures_run(tmp_path_factory):
     return code, out, stdout.getvalue(), stderr.getvalue()
 
 
-@pytest.mark.skipif(not collisions_available(), reason="the engine has no collisions")
 def test_figures_writes_figs_1_to_4_and_the_collision_totals(figures_run):
     code, out, stdout, stderr = figures_run
     assert code == 0, stderr
@@ -240,7 +230,6 @@ def test_figures_writes_figs_1_to_4_and_the_collision_totals(figures_run):
     assert "49,769" in text and "42,307" in text and "not comparable" in text
 
 
-@pytest.mark.skipif(not collisions_available(), reason="the engine has no collisions")
 def test_figures_collision_total_matches_a_direct_run(figures_run):
     """The copper total is what the public API gives for the same scene with collisions."""
     _, out, _, _ = figures_run
