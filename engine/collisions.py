@@ -803,7 +803,7 @@ def run_colliding(state, phys, obs, k, k_stop, t, t_end, dt_sample, block, count
                 has_blk = False
                 t = blk.scal[1]
         if k < k_stop and k * dt_sample <= t + 1e-12 * abs(t):
-            sample_pass(state, phys, obs, k, k * dt_sample, False)
+            sample_pass(state, phys, obs, k, k * dt_sample)
             obs.collisions[k] = counters[C_COLLISIONS]
             k += 1
             continue
