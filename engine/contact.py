@@ -111,7 +111,7 @@ def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, 
     sigma2 = sigma * sigma
     # the tolerance, but never below the round-off of f = |Dx|² - sigma² for positions of this magnitude
     scale = abs(x0[i, 0]) + abs(x0[i, 1]) + abs(x0[i, 2]) + abs(x0[j, 0]) + abs(x0[j, 1]) + abs(x0[j, 2])
-    f_tol = max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 64.0 * 2.220446049250313e-16 * scale)
+    f_tol = max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
     ti = tau[i]
     tj = tau[j]
     t = t_start
@@ -134,7 +134,10 @@ def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, 
         # f'' = 2 (|Dv|² + Dx.Da) >= -2 |Dx| |Da| >= -F2: only the negative side limits a safe step
         f2 = 2.0 * xb * ab
         if f <= f_tol and fp < 0.0:
-            return t, it              # touching (within tolerance) and approaching: contact now
+            # touching (within tolerance) and approaching: contact now, or after the last Newton step on the way
+            if f > 0.0 and t > t_start:
+                t += f / -fp
+            return t, it
         if f > 0.0:
             # apart: no root before the first root of the lower bound f + f' h - F2 h²/2
             if f2 > 0.0:
