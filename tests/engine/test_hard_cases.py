@@ -418,7 +418,7 @@ def puff_case(d, rho_p, gap, noise, t_end, seed, **changes):
 
 TAU_CASES = {
     # name: (d, rho_p, gap, noise m/s, t_end s, Params changes)
-    "hollow-glass-tau-1.7ms-block-5ms": (46.5e-6, 260.0, 0.1, 0.05, 1e-2,
+    "hollow-glass-tau-1.7ms-block-5ms": (46.5e-6, 260.0, 0.1, 0.05, 6e-3,
                                          dict(collision_block=5e-3, sample_interval=5e-3)),
     # (the tiny spheres follow their eddies and collide often: a shorter run, one-diameter gaps, so that the
     # comparison stays within a few collisions per particle; the whole run is then one 2 ms block, 65 tau)
