@@ -26,17 +26,19 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .contact import MAX_ITERATIONS, _image, contact_time, resolve
+from .contact import MAX_ITERATIONS, _image, contact_time, resolve, separate_pressed
 from .kernels import own_event, sample_pass
 from .kernels_snapshot import evaluate_all_serial
 from .motion import move_to, set_drag
 
 # counters
 (C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
- C_EXCLUDED) = range(10)
-N_COUNTERS = 10
+ C_EXCLUDED, C_PRESSED) = range(11)
+N_COUNTERS = 11
 COUNTER_NAMES = ("collisions", "own_events", "predictions", "root_iterations", "root_failures", "reserve_requeries",
-                 "blocks", "non_approaching_contacts", "candidate_pairs", "excluded_without_prediction")
+                 "blocks", "non_approaching_contacts", "candidate_pairs", "excluded_without_prediction",
+                 "pressed_separations")
+# pressed_separations counts collisions of pairs pressed together that left with the Params.contact_duration speed
 # root_failures counts contact searches that stopped undecided after MAX_ITERATIONS steps and were resumed later
 
 KIND_COLLISION = 0
@@ -679,8 +681,14 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
             counters[C_COLLISIONS] += 1
             state.collision_count[a] += 1
             state.collision_count[b] += 1
+            set_drag(state, a, phys.drag_mode, phys.nu)
+            set_drag(state, b, phys.drag_mode, phys.nu)
+            if separate_pressed(state, a, b, phys.contact_duration, ballistic, phys.lateral_period,
+                                phys.vertical_period):
+                counters[C_PRESSED] += 1
+                set_drag(state, a, phys.drag_mode, phys.nu)
+                set_drag(state, b, phys.drag_mode, phys.nu)
             for q in (a, b):
-                set_drag(state, q, phys.drag_mode, phys.nu)
                 state.t_refresh[q] = t + phys.refresh
                 state.stamp[q] += 1
             if phys.record:

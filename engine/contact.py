@@ -214,6 +214,23 @@ def resolve(state, i, j, t, phys):
     state.v0[j, 0] -= j0 / mj
     state.v0[j, 1] -= j1 / mj
     state.v0[j, 2] -= j2 / mj
+    # the pair must leave receding in the stored numbers: where e gn is below the round-off of the velocities
+    # (e = 0, or an elastic bounce at a round-off-level approach speed), the new g.n could still be >= 0 and the
+    # same contact would be found again at once, without end. Raise the separation speed to a few ulps instead.
+    floor = 64.0 * 2.220446049250313e-16 * (abs(state.v0[i, 0]) + abs(state.v0[i, 1]) + abs(state.v0[i, 2])
+                                           + abs(state.v0[j, 0]) + abs(state.v0[j, 1]) + abs(state.v0[j, 2])
+                                           + abs(state.a[i, 0]) + abs(state.a[i, 1]) + abs(state.a[i, 2])
+                                           + abs(state.a[j, 0]) + abs(state.a[j, 1]) + abs(state.a[j, 2]))
+    after = ((state.v0[i, 0] - state.v0[j, 0]) * n0 + (state.v0[i, 1] - state.v0[j, 1]) * n1
+             + (state.v0[i, 2] - state.v0[j, 2]) * n2)
+    if after > -floor:
+        extra = (after + floor) * mstar
+        state.v0[i, 0] -= extra * n0 / mi
+        state.v0[i, 1] -= extra * n1 / mi
+        state.v0[i, 2] -= extra * n2 / mi
+        state.v0[j, 0] += extra * n0 / mj
+        state.v0[j, 1] += extra * n1 / mj
+        state.v0[j, 2] += extra * n2 / mj
     if phys.rotation:
         # n x J
         c0 = n1 * j2 - n2 * j1
@@ -228,3 +245,46 @@ def resolve(state, i, j, t, phys):
         state.omega[j, 1] += rj * c1 / ij
         state.omega[j, 2] += rj * c2 / ij
     return gn
+
+
+@nb.njit(cache=True)
+def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_period):
+    """After the impulse of pair (i, j) (both based at the contact time, drag set): where the pair's own accelerations
+    press it together, raise its normal separation speed to A t_c / 2, A the relative normal acceleration towards
+    each other, so that it stays apart for about t_c (Params.contact_duration). Returns True where it acted.
+
+    The extra impulse lies along the line of centres and is equal and opposite: momentum and angular momentum are
+    unchanged; the kinetic energy rises by at most m* (A t_c)² / 8.
+    """
+    if not t_c > 0.0:
+        return False
+    norm2 = 0.0
+    d = [0.0, 0.0, 0.0]
+    for c in range(3):
+        dc = _image(state.x0[j, c] - state.x0[i, c], vertical_period if c == 1 else lateral_period)
+        d[c] = dc
+        norm2 += dc * dc
+    norm = math.sqrt(norm2)
+    approach = 0.0      # (v_i - v_j) . n: > 0 approaching
+    press = 0.0         # (dv_i/dt - dv_j/dt) . n: > 0 pressed together
+    for c in range(3):
+        n = d[c] / norm
+        approach += (state.v0[i, c] - state.v0[j, c]) * n
+        if ballistic:
+            press += (state.a[i, c] - state.a[j, c]) * n
+        else:
+            press += ((state.a[i, c] - state.v0[i, c]) / state.tau[i] - (state.a[j, c] - state.v0[j, c]) / state.tau[j]) * n
+    if not press > 0.0:
+        return False
+    wanted = 0.5 * press * t_c
+    extra = wanted + approach    # the separation speed is -approach
+    if not extra > 0.0:
+        return False
+    mi = state.mass[i]
+    mj = state.mass[j]
+    mstar = mi * mj / (mi + mj)
+    for c in range(3):
+        n = d[c] / norm
+        state.v0[i, c] -= mstar / mi * extra * n
+        state.v0[j, c] += mstar / mj * extra * n
+    return True

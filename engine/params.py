@@ -53,6 +53,12 @@ class Params:
             (+1 perfectly rough, -1 smooth, 0 sticking).  rotation: carry angular velocities (needed unless beta = -1).
         inelastic_threshold: m/s. A collision whose normal approach speed is below this is made elastic, so that
             pairs pressed together with e < 1 cannot collide endlessly in finite time. Irrelevant for e = 1.
+        contact_duration: s. A pair that its drag and gravity press together (relative normal acceleration A > 0
+            towards each other at contact) leaves a collision with a normal separation speed of at least A t_c / 2,
+            so that it stays apart for about t_c before it touches again: a lasting contact becomes collisions at
+            most every t_c instead of ever more frequent ones (hard spheres pressed together collide without end).
+            Costs energy ~ m* (A t_c)² / 8 per such collision; never acts when nothing presses (A <= 0, e.g. no
+            drag and equal accelerations). 0 = off (pure hard spheres).
         collision_block: s, the longest time window over which candidate pairs are found at once (the engine adapts
             the window to the work below this; a speed setting: results do not depend on it beyond round-off).
         record_collisions: keep a log (time, i, j) of every collision.
@@ -92,6 +98,7 @@ class Params:
     # --- collisions
     rotation: bool = True
     inelastic_threshold: float = 1e-7
+    contact_duration: float = 1e-5
     collision_block: float = 4e-3
     # --- observation
     sample_interval: float = 1e-3
@@ -162,6 +169,7 @@ class Params:
         finite("homogeneous_variance_streamwise", 0.0)
         finite("homogeneous_eddy_lifetime", 0.0, lo_open=True)
         finite("inelastic_threshold", 0.0)
+        finite("contact_duration", 0.0)
         finite("collision_block", 0.0, lo_open=True)
         finite("sample_interval", 0.0, lo_open=True)
         finite("lag_window", 0.0)

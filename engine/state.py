@@ -49,6 +49,7 @@ class Physics(NamedTuple):
     tangential_restitution: float
     rotation: bool
     inelastic_threshold: float
+    contact_duration: float
     lateral_period: float   # 0: unbounded
     vertical_period: float  # 0: unbounded
     record: bool
@@ -67,6 +68,7 @@ def physics_from(params) -> Physics:
         tangential_restitution=float(params.tangential_restitution),
         rotation=bool(params.rotation) and params.tangential_restitution != -1.0,
         inelastic_threshold=float(params.inelastic_threshold),
+        contact_duration=float(params.contact_duration),
         lateral_period=float(params.lateral_period or 0.0),
         vertical_period=float(params.vertical_period or 0.0),
         record=bool(params.record_collisions),

@@ -91,20 +91,12 @@ def single_numba_thread():
 # (strict: a test that starts passing fails the suite, so the mark must then go). The tests themselves are unchanged.
 _CONTACT_TIME = ("contact times of the drag cases differ from the brute-force reference by 1e-9..1e-7 relative "
                  "(the search stops at a gap tolerance on a curved path; issue 3)")
-_ENDLESS = ("pairs pressed together (zero-gap lattices in turbulence, stacked pairs, e -> 0) collide endlessly: "
-            "the run does not finish within the test's time limit (issue 3)")
 KNOWN_ENGINE_DEFECTS = {
     "tests/engine/test_collision_reference.py::test_engine_log_matches_brute_force"
     "[schiller-naumann-homogeneous-turbulence]": _CONTACT_TIME,
     "tests/engine/test_collision_reference.py::test_log_does_not_depend_on_advance_calls": _CONTACT_TIME,
     "tests/engine/test_collision_reference.py::test_log_does_not_depend_on_collision_block[block=1e-4]": _CONTACT_TIME,
     "tests/engine/test_collision_reference.py::test_log_does_not_depend_on_collision_block[block=2e-3]": _CONTACT_TIME,
-    "tests/engine/test_hard_cases.py::test_zero_gap_lattice_in_turbulence[decaying]": _ENDLESS,
-    "tests/engine/test_hard_cases.py::test_zero_gap_lattice_in_turbulence[homogeneous]": _ENDLESS,
-    "tests/engine/test_hard_cases.py::test_pair_pressed_together_from_rest": _ENDLESS,
-    "tests/engine/test_hard_cases.py::test_nearly_perfectly_inelastic_dense_puff[0.01]": _ENDLESS,
-    "tests/engine/test_hard_cases.py::test_nearly_perfectly_inelastic_dense_puff[0.0]": _ENDLESS,
-    "tests/engine/test_hard_cases.py::test_inelastic_collapse_of_a_converging_cluster[0.0]": _ENDLESS,
 }
 
 

@@ -86,6 +86,8 @@ class BruteForce:
         self.beta = float(p.tangential_restitution)
         self.rotation = bool(p.rotation) and self.beta != -1.0
         self.threshold = float(p.inelastic_threshold)
+        self.contact_duration = float(p.contact_duration)
+        self.pressed = 0
         self.period = np.array([p.lateral_period or 0.0, p.vertical_period or 0.0, p.lateral_period or 0.0])
         self.flow = flow_tuple(p)
         self.mean_flow = float(p.mean_flow)
@@ -195,16 +197,43 @@ class BruteForce:
             jimp = jimp - (1.0 + self.beta) * (2.0 / 7.0) * mstar * gt
         self.v0[i] += jimp / mi
         self.v0[j] -= jimp / mj
+        # leave receding in the stored numbers: a separation speed below a few ulps of the velocities is raised to it
+        floor = 64.0 * np.finfo(float).eps * float(np.sum(np.abs(self.v0[[i, j]])) + np.sum(np.abs(self.acc[[i, j]])))
+        after = float((self.v0[i] - self.v0[j]) @ nvec)
+        if after > -floor:
+            self.v0[i] -= (after + floor) * mstar / mi * nvec
+            self.v0[j] += (after + floor) * mstar / mj * nvec
         if self.rotation:
             nxj = np.cross(nvec, jimp)
             self.omega[i] += ri * nxj / self.inertia[i]
             self.omega[j] += rj * nxj / self.inertia[j]
         self._set_drag(i)
         self._set_drag(j)
+        self._separate_if_pressed(i, j, nvec)
         self.collision_count[i] += 1
         self.collision_count[j] += 1
         self.log.append((t, min(i, j), max(i, j)))
         return True
+
+    def _acceleration(self, i):
+        """dv/dt of particle i at its base: (a - v) / tau with drag, the constant acceleration without."""
+        return self.acc[i].copy() if self.ballistic else (self.acc[i] - self.v0[i]) / self.tau[i]
+
+    def _separate_if_pressed(self, i, j, nvec):
+        """Params.contact_duration: a pair that its accelerations press together (relative normal acceleration A
+        towards each other) leaves with a normal separation speed of at least A t_c / 2."""
+        if not self.contact_duration > 0.0:
+            return
+        press = float((self._acceleration(i) - self._acceleration(j)) @ nvec)
+        separation = float((self.v0[j] - self.v0[i]) @ nvec)
+        wanted = 0.5 * press * self.contact_duration
+        if press > 0.0 and separation < wanted:
+            mstar = self.mass[i] * self.mass[j] / (self.mass[i] + self.mass[j])
+            self.v0[i] -= mstar / self.mass[i] * (wanted - separation) * nvec
+            self.v0[j] += mstar / self.mass[j] * (wanted - separation) * nvec
+            self._set_drag(i)
+            self._set_drag(j)
+            self.pressed += 1
 
     # ------------------------------------------------------------------ contact search
     def _bounds(self, pi, pj, T, S):

@@ -491,3 +491,39 @@ def test_schiller_naumann_drag_factor_renewed_at_the_collision():
         after.append(exp_path(state[i][0], vel, a, tau, t_end - t_c))
     assert_close(snap.velocity, [after[0][1], after[1][1]], 1.0, "velocities 5 ms after the collision")
     assert np.max(np.abs(snap.position - [after[0][0], after[1][0]])) <= 1e-8 * sigma, "positions after 5 ms"
+
+
+# ------------------------------------------------------------------ e = 0 and pressed pairs
+@pytest.mark.parametrize("mass_ratio", [1.0, 3.0])
+def test_perfectly_inelastic_head_on_sticks_once(mass_ratio):
+    """e = 0, beta = -1, head-on at 0.1 m/s (approach speed far above Params.inelastic_threshold): the textbook
+    perfectly inelastic collision, both leave with the centre-of-mass velocity (to 1e-12 of the speed: the engine
+    leaves the pair receding by a few ulps so that the contact is not found again); exactly one collision."""
+    u = 0.1
+    rho = np.array([RHO, RHO * mass_ratio])
+    x = [[0.0, 0.0, 0.0], [2 * D, 0.0, 0.0]]
+    v = [[u, 0.0, 0.0], [-u, 0.0, 0.0]]
+    m, _ = masses(np.full(2, D), rho)
+    v_cm = (m[0] * u - m[1] * u) / (m[0] + m[1])
+    log, snap = run_pair(ballistic(restitution=0.0, tangential_restitution=-1.0), x, v, t_end=0.02, rho=rho)
+    assert len(log) == 1, f"log {log.tolist()}"
+    assert np.allclose(snap.velocity, [[v_cm, 0, 0], [v_cm, 0, 0]], rtol=0, atol=1e-12 * u)
+    assert snap.velocity[1, 0] - snap.velocity[0, 0] >= 0.0, "the pair must not approach after the collision"
+
+
+def test_pressed_pair_touches_again_after_the_contact_duration():
+    """Two touching spheres one above the other, Stokes drag, no turbulence, the upper one twice as dense: the lighter
+    lower one relaxes to the upward flow faster, so drag presses the pair together. With Params.contact_duration t_c
+    each collision sends the pair apart at A t_c / 2 (A its relative acceleration towards each other), and under a
+    constant A it touches again after 2 w / A = t_c. A changes over t_c only by the relaxation of the velocities,
+    t_c / tau ~ 1e-3 here (tau = 23 and 47 ms), so the intervals equal t_c to 1 %."""
+    d = 87e-6
+    t_c = 2e-5
+    x = [[0.0, 0.5, 0.0], [0.0, 0.5 + d, 0.0]]
+    v = [[0.0, 6.0, 0.0], [0.0, 6.0, 0.0]]
+    params = Params(drag="stokes", turbulence=False, collisions=True, record_collisions=True, stations=(),
+                    lag_window=0.0, sample_interval=1e-3, contact_duration=t_c)
+    log, snap = run_pair(params, x, v, t_end=1e-3, d=np.full(2, d), rho=np.array([1000.0, 2000.0]))
+    gaps = np.diff(log["time"])[1:]
+    assert len(log) >= 45, f"{len(log)} collisions in 1 ms"
+    assert np.all(np.abs(gaps / t_c - 1.0) < 0.01), f"intervals / t_c: {np.round(gaps / t_c, 4).tolist()}"
