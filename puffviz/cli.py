@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import bench, calibrate, movie
+from . import bench, calibrate, movie, sweep
 from .progress import Progress, format_duration
 
 SIMULATED_CHUNK = 0.010  # s of simulated time between progress-bar updates
@@ -286,6 +286,10 @@ def cmd_figures(args) -> int:
 
     from .figures import OriginCurve, fig_dispersion, fig_r11, load_sl_points, passage_time, save_figure
     from .results import save_results
+    if args.sweep is not None:
+        return cmd_figures_sweep(args)
+    if args.out is None:
+        raise UsageError("--out: required (the output folder), unless --sweep DIR draws a sweep's figures")
     out = writable_dir(args.out)
     with_collisions = not args.no_collisions_only
     n_runs = len(FIG1_SCENES) * (2 if with_collisions else 1)
@@ -382,6 +386,26 @@ def cmd_figures(args) -> int:
     return 0
 
 
+def cmd_figures_sweep(args) -> int:
+    """``puffviz figures --sweep DIR``: aggregate the stored runs of a sweep and draw them."""
+    from .figures_sweep import write_sweep_figures
+    from .sweep import aggregate, save_aggregate
+    folder = Path(args.sweep)
+    if not (folder / sweep.MANIFEST_FILE).is_file():
+        raise UsageError(f"--sweep: {str(folder)!r} holds no {sweep.MANIFEST_FILE} (not a 'puffviz sweep --out' folder)")
+    if args.particles is not None or args.seed is not None or args.no_collisions_only:
+        raise UsageError("--sweep: draws stored runs; --particles, --seed and --no-collisions-only do not apply")
+    out = writable_dir(args.out if args.out is not None else folder / "figures")
+    agg = aggregate(folder)
+    save_aggregate(agg, folder)
+    paths = write_sweep_figures(agg, out)
+    missing = sum(p.n_expected - p.n_runs for p in agg.points)
+    print(f"{agg.name}: {len(agg.points)} point(s), {sum(p.n_runs for p in agg.points)} run(s)"
+          + (f", {missing} missing (not computed or failed)" if missing else ""))
+    print(f"wrote {' '.join(str(p) for p in paths)}")
+    return 0
+
+
 # ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="puffviz", description="A puff of heavy particles in decaying grid turbulence "
@@ -406,16 +430,19 @@ def build_parser() -> argparse.ArgumentParser:
                        "41, 73, 171 with and without collisions), Fig. 4 (the same for copper, with the closed-form "
                        "R11 without collisions); write collisions.txt/.json (totals beside the paper's 49,769 and "
                        "42,307) and every run's statistics under DIR/runs/.")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", metavar="DIR", help="output folder (with --sweep: default DIR/figures)")
     p.add_argument("--particles", type=positive_int, metavar="N", help="particles per scene (default: the scenes' 12,800)")
     p.add_argument("--seed", type=seed_int, metavar="S", help="random seed (default: the scenes')")
     p.add_argument("--no-collisions-only", action="store_true",
                    help="only the runs without collisions: Fig. 1 and R11 of corn pollen and copper (fast)")
+    p.add_argument("--sweep", metavar="DIR", help="instead: draw the results of 'puffviz sweep --out DIR' (means "
+                   "with 95%% confidence bands of <X²>, <u_p²>, R11; collision totals against the volume fraction)")
     p.set_defaults(func=cmd_figures)
 
     calibrate.register(sub)
     bench.register(sub)
     movie.register(sub)  # movie and export
+    sweep.register(sub)
     return parser
 
 

@@ -72,18 +72,26 @@ class Scene:
     source: str = ""
 
     # ------------------------------------------------------------------ variants
-    def with_changes(self, particles=None, seed=None, **params) -> "Scene":
-        """A copy with another particle count, seed or Params fields (validated like a scene file)."""
+    def with_changes(self, particles=None, seed=None, volume_fraction=None, **params) -> "Scene":
+        """A copy with another particle count, seed, release volume fraction or Params fields (validated like a
+        scene file; a volume fraction whose lateral period would not hold the lattice is refused here, not at build).
+        """
         scene = self
         if particles is not None:
             _check_int("particles", particles, 1, 10 ** 7, where="override")
             scene = dataclasses.replace(scene, release=dataclasses.replace(scene.release, count=int(particles)))
+        if volume_fraction is not None:
+            alpha = _num({"volume_fraction": volume_fraction}, "volume_fraction", "override [release]", lo=0.0,
+                         lo_open=True, hi=0.5)
+            scene = dataclasses.replace(scene, release=dataclasses.replace(scene.release, volume_fraction=alpha))
         if seed is not None:
             _check_int("seed", seed, 0, 2 ** 63 - 1, where="override")
             scene = dataclasses.replace(scene, seed=int(seed))
         if params:
             scene = dataclasses.replace(scene, params=_params(self.params, params, "override", dict(params)))
         _check_consistency(scene, "override")
+        if volume_fraction is not None:
+            _release_arrays(dataclasses.replace(scene, source="override"))  # SceneError if the period is too small
         return scene
 
     # ------------------------------------------------------------------ building
