@@ -30,7 +30,7 @@ def new_eddy(state, i, t, phys):
         set_drag(state, i, phys.drag_mode, phys.nu)
         state.t_eddy[i] = math.inf
         return True
-    var_lat, var_str, k, eps, t_i = turbulence_at(flow, state.x0[i, 1])
+    var_lat, var_str, k, eps, t_i = turbulence_at(flow, state.x0[i, 1] + phys.origin_y)
     if not (t_i > 0.0 and var_lat >= 0.0):
         return False
     z0, z1, z2 = eddy_normals(state.key[i], state.eddy_count[i])

@@ -84,6 +84,7 @@ def sample_pass(state, phys, obs, k, t):
     species = state.species
     x_release = state.x_release
     ballistic = phys.ballistic
+    oy = phys.origin_y
     any_lag = False
     for st in range(n_st):
         any_lag = any_lag or lags[st] >= 0
@@ -118,8 +119,9 @@ def sample_pass(state, phys, obs, k, t):
             dy = y - x_release[i, 1]
             dz = z - x_release[i, 2]
             mom[sp, Q_N] += 1.0
-            mom[sp, Q_Y] += y
-            mom[sp, Q_Y2] += y * y
+            ya = y + oy     # the height (the state is relative to the release: Physics.origin_y)
+            mom[sp, Q_Y] += ya
+            mom[sp, Q_Y2] += ya * ya
             mom[sp, Q_X2] += dx * dx + dz * dz
             mom[sp, Q_UX] += vx
             mom[sp, Q_UZ] += vz
@@ -207,6 +209,7 @@ def sample_batch(state, phys, obs, k0, nb_, dt_sample, vbuf):
     t_eddy = state.t_eddy
     t_refresh = state.t_refresh
     ballistic = phys.ballistic
+    oy = phys.origin_y
     lag0 = np.full(n_st, -1, np.int64)      # lag of sample k0 for stations started before the batch
     for st in range(n_st):
         if obs.station_k[st] >= 0:
@@ -246,8 +249,9 @@ def sample_batch(state, phys, obs, k0, nb_, dt_sample, vbuf):
                 dz = z - x_release[i, 2]
                 mom = buf[c, b, sp]
                 mom[Q_N] += 1.0
-                mom[Q_Y] += y
-                mom[Q_Y2] += y * y
+                ya = y + oy
+                mom[Q_Y] += ya
+                mom[Q_Y2] += ya * ya
                 mom[Q_X2] += dx * dx + dz * dz
                 mom[Q_UX] += vx
                 mom[Q_UZ] += vz

@@ -84,11 +84,14 @@ def _readonly(a):
 class Simulation:
     """A puff of particles advanced through the model of DESIGN.md section 1. Build with :meth:`from_arrays`."""
 
-    def __init__(self, params: Params, state, seed: int, n_species: int):
+    def __init__(self, params: Params, state, seed: int, n_species: int, origin=(0.0, 0.0, 0.0)):
         self.params = params
         self.seed = seed
         self._state = state
-        self._phys = physics_from(params)
+        # the state's positions are relative to this point (the release centroid): double precision then resolves
+        # contacts to ~1e-19 m near the release instead of the ~1e-16 m of coordinates of order 1 m
+        self._origin = np.array(origin, float)
+        self._phys = physics_from(params, origin_y=self._origin[1])
         self._time = 0.0
         self._k_next = 0
         n = len(state.t0)
@@ -146,8 +149,9 @@ class Simulation:
                 raise ValueError("species: must be (N,) non-negative integers")
         if params.collisions:
             _check_periods(params, diameters)
-        state = new_state(params, positions, velocities, diameters, densities, species, int(seed))
-        return cls(params, state, int(seed), int(species.max()) + 1)
+        origin = positions.mean(axis=0)
+        state = new_state(params, positions - origin, velocities, diameters, densities, species, int(seed))
+        return cls(params, state, int(seed), int(species.max()) + 1, origin)
 
     # ------------------------------------------------------------------ running
     @property
@@ -192,7 +196,7 @@ class Simulation:
         )
 
     def _undefined_turbulence(self, i):
-        y = self._state.x0[i, 1]
+        y = self._state.x0[i, 1] + self._origin[1]
         return (f"particle {i} is at y = {y:.6g} m (y/M = {y / self.params.grid_mesh:.4g}), at or below the decay "
                 f"law's virtual origin y/M = {self.params.decay_origin:.4g}: the turbulence is undefined there. "
                 f"Release the particles above it or use turbulence_model='homogeneous'.")
@@ -202,6 +206,7 @@ class Simulation:
         """Read-only copies of the particles at the current time (positions unwrapped)."""
         from .kernels_snapshot import evaluate_all
         x, v = evaluate_all(self._state, self._phys, self._time)
+        x += self._origin
         s = self._state
         return Snapshot(self._time, _readonly(x), _readonly(v), _readonly(s.omega), _readonly(s.collision_count),
                         _readonly(s.uf), _readonly(s.diameter), _readonly(s.species))

@@ -53,9 +53,10 @@ class Physics(NamedTuple):
     lateral_period: float   # 0: unbounded
     vertical_period: float  # 0: unbounded
     record: bool
+    origin_y: float         # m, height of the engine's frame origin (positions are stored relative to the release)
 
 
-def physics_from(params) -> Physics:
+def physics_from(params, origin_y: float = 0.0) -> Physics:
     return Physics(
         drag_mode=DRAG_MODE[params.drag],
         ballistic=params.drag == "none",
@@ -72,6 +73,7 @@ def physics_from(params) -> Physics:
         lateral_period=float(params.lateral_period or 0.0),
         vertical_period=float(params.vertical_period or 0.0),
         record=bool(params.record_collisions),
+        origin_y=float(origin_y),
     )
 
 

@@ -85,23 +85,3 @@ def single_numba_thread():
     numba.set_num_threads(1)
     yield
     numba.set_num_threads(previous)
-
-
-# Known engine defects, found by the collision tests and open in issue 3. Each is marked as an expected failure
-# (strict: a test that starts passing fails the suite, so the mark must then go). The tests themselves are unchanged.
-_CONTACT_TIME = ("contact times of the drag cases differ from the brute-force reference by 1e-9..1e-7 relative "
-                 "(the search stops at a gap tolerance on a curved path; issue 3)")
-KNOWN_ENGINE_DEFECTS = {
-    "tests/engine/test_collision_reference.py::test_engine_log_matches_brute_force"
-    "[schiller-naumann-homogeneous-turbulence]": _CONTACT_TIME,
-    "tests/engine/test_collision_reference.py::test_log_does_not_depend_on_advance_calls": _CONTACT_TIME,
-    "tests/engine/test_collision_reference.py::test_log_does_not_depend_on_collision_block[block=1e-4]": _CONTACT_TIME,
-    "tests/engine/test_collision_reference.py::test_log_does_not_depend_on_collision_block[block=2e-3]": _CONTACT_TIME,
-}
-
-
-def pytest_collection_modifyitems(config, items):
-    for item in items:
-        reason = KNOWN_ENGINE_DEFECTS.get(item.nodeid)
-        if reason is not None:
-            item.add_marker(pytest.mark.xfail(strict=True, reason=reason))
