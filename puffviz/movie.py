@@ -233,13 +233,7 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
     if compare and collisions is not None:
         raise MovieError("compare", "shows both without and with collisions; leave out collisions")
     scene, end = prepare_scene(scene, particles, seed, until_y_over_m)
-    if compare:
-        scenes = [scene.with_changes(collisions=False), scene.with_changes(collisions=True)]
-        labels = ["without collisions", "with collisions"]
-    else:
-        on = scene.params.collisions if collisions is None else bool(collisions)
-        scenes = [scene.with_changes(collisions=on)]
-        labels = ["with collisions" if on else "without collisions"]
+    from .puffs import Puffs
     from .view import PuffView
 
     start = time.perf_counter()
@@ -252,9 +246,9 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
     view = None
     try:
         t0 = time.perf_counter()
-        sims = [s.build() for s in scenes]
+        puffs = Puffs(scene, collisions=collisions, compare=compare)
         t_sim += time.perf_counter() - t0
-        view = PuffView(scene, size=size, compare=compare, labels=labels, color_by=color_by,
+        view = PuffView(scene, size=size, compare=compare, labels=puffs.labels, color_by=color_by,
                         n_particles=scene.release.count, **(view_options or {}))
         writer = _open_writer(tmp, fps)
         label = f"{out.name} ({scene.name}{', compare' if compare else ''})"
@@ -262,9 +256,7 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
         with bar:
             for k, t in enumerate(times):
                 t0 = time.perf_counter()
-                for sim in sims:
-                    sim.advance(float(t))
-                snaps = [sim.snapshot() for sim in sims]
+                snaps = puffs.advance(float(t)).snapshots()
                 t1 = time.perf_counter()
                 view.update(snaps)
                 rgb = view.screenshot()
