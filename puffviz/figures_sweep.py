@@ -23,6 +23,8 @@ from .figures import CM2, MS, save_figure
 
 SYMBOLS = {"volume_fraction": "α", "restitution": "e", "tangential_restitution": "β", "particles": "N",
            "duration": "t_end", "collisions": "collisions"}
+NAMES = {"restitution": "normal restitution e", "tangential_restitution": "tangential restitution β",
+         "particles": "particles N", "duration": "run duration (s)"}
 SPECIES_STYLES = ("-", "--", "-.", ":")
 
 
@@ -41,8 +43,8 @@ def axis_label(values: dict) -> str:
 
 
 def _colors(n: int) -> list:
-    if n <= 10:
-        cmap = colormaps["tab10"]
+    if n <= 20:
+        cmap = colormaps["tab10" if n <= 10 else "tab20"]
         return [cmap(i) for i in range(n)]
     cmap = colormaps["viridis"]
     return [cmap(i / max(1, n - 1)) for i in range(n)]
@@ -109,8 +111,8 @@ def fig_sweep_dispersion(agg, title: str | None = None) -> Figure:
         ax.set_xlim(left=0)
         ax.set_ylim(bottom=0)
     _legend(fig, [ax_x, ax_u], entries)
-    fig.suptitle(title or f"{agg.title}: ensemble means, bands 95 % confidence intervals (Student t, "
-                 f"{_runs_text(points)})", fontsize=11)
+    fig.suptitle(title or f"{agg.title}\n<X²> and <u_p²>: ensemble means, bands 95 % confidence intervals of the "
+                 f"mean (Student t, {_runs_text(points)})", fontsize=11)
     return fig
 
 
@@ -148,36 +150,59 @@ def fig_sweep_r11(agg, title: str | None = None) -> Figure:
                     ha="center", va="center", transform=ax.transAxes, fontsize=9, color="0.4")
     axes[0].set_ylabel(r"$R_{11}(\Delta t)$")
     _legend(fig, list(axes), entries)
-    fig.suptitle(title or f"{agg.title}: lateral velocity autocorrelation R11 at the stations, 95 % confidence "
-                 f"bands ({_runs_text(points)})", fontsize=11)
+    fig.suptitle(title or f"{agg.title}\nR11 at the stations: ensemble means, bands 95 % confidence intervals of "
+                 f"the mean (Student t, {_runs_text(points)})", fontsize=11)
     return fig
 
 
+def _collision_x(agg, points):
+    """The x axis of the collision totals: the volume fraction, unless it is the same in every point and another
+    numeric parameter varies (then that one). Returns (key, label)."""
+    if len({p.info["volume_fraction"] for p in points}) > 1:
+        return "volume_fraction", r"solids volume fraction $\alpha$ of the release"
+    for key, values in agg.axes:
+        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+        if key != "volume_fraction" and numeric and len(values) > 1:
+            return key, NAMES.get(key, key)
+    return "volume_fraction", r"solids volume fraction $\alpha$ of the release"
+
+
 def fig_sweep_collisions(agg, title: str | None = None) -> Figure:
-    """(a) total binary collisions per run against the volume fraction (mean, 95 % CI error bars), one line per
-    combination of the other varied parameters; (b) cumulative collisions against time per point (bands)."""
+    """(a) total binary collisions per run (mean, 95 % CI error bars) against the release's volume fraction, one
+    line per combination of the other varied parameters (against another varied number when every point has the
+    same volume fraction); (b) cumulative collisions against time per point (bands)."""
     points = [p for p in _with_runs(agg) if p.info.get("collisions", True)]
     off = len(_with_runs(agg)) - len(points)
-    fig = Figure(figsize=(12.5, 5.0), layout="constrained")
+    fig = Figure(figsize=(13.5, 5.4), layout="constrained")
     ax_a, ax_t = fig.subplots(1, 2)
+    key, xlabel = _collision_x(agg, points)
+    x_of = (lambda p: p.info["volume_fraction"]) if key == "volume_fraction" else (lambda p: p.values[key])
     groups = {}
     for p in points:
-        rest = {k: v for k, v in p.values.items() if k != "volume_fraction"}
+        rest = {k: v for k, v in p.values.items() if k != key}
         groups.setdefault(axis_label(rest), []).append(p)
     colors = _colors(len(groups))
-    for (name, members), c in zip(groups.items(), colors):
-        members = sorted(members, key=lambda p: p.info["volume_fraction"])
-        alpha = np.array([p.info["volume_fraction"] for p in members])
+    markers = "osD^vP*Xh<>p"
+    for k, ((name, members), c) in enumerate(zip(groups.items(), colors)):
+        members = sorted(members, key=x_of)
+        x = np.array([x_of(p) for p in members], float)
         mean = np.array([float(p.stats["collisions_total"].mean) for p in members])
         half = np.array([float(p.stats["collisions_total"].half_width) for p in members])
-        ax_a.errorbar(alpha, mean, yerr=np.where(np.isfinite(half), half, 0.0), color=c, marker="o", ms=5,
-                      capsize=4, lw=1.4, label=name or agg.name)
-    ax_a.set_xlabel(r"solids volume fraction $\alpha$ of the release")
+        ax_a.errorbar(x, mean, yerr=np.where(np.isfinite(half), half, 0.0), color=c, marker=markers[k % len(markers)],
+                      ms=5, capsize=4, lw=1.4, label=name or agg.name)
+    ax_a.set_xlabel(xlabel)
     ax_a.set_ylabel("binary collisions per run (mean, 95 % CI)")
-    ax_a.set_title("(a) total binary collisions against the volume fraction", fontsize=10)
+    against = "the volume fraction" if key == "volume_fraction" else SYMBOLS.get(key, key)
+    same = ""
+    if key != "volume_fraction" and points:
+        same = f" (α = {points[0].info['volume_fraction']:.4g} in every point)"
+    ax_a.set_title(f"(a) total binary collisions against {against}{same}", fontsize=10)
     ax_a.set_ylim(bottom=0)
     if groups and (len(groups) > 1 or next(iter(groups))):
-        ax_a.legend(fontsize=8, frameon=False, loc="upper left")
+        if len(groups) <= 6:
+            ax_a.legend(fontsize=8, frameon=False, loc="lower right")
+        else:
+            ax_a.legend(fontsize=7, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
     point_colors = _colors(len(points))
     for p, c in zip(points, point_colors):
         _band(ax_t, p.time * MS, p.stats["collisions"], 1.0, c, "-", _label(p, agg))
@@ -187,7 +212,7 @@ def fig_sweep_collisions(agg, title: str | None = None) -> Figure:
     ax_t.set_xlim(left=0)
     ax_t.set_ylim(bottom=0)
     if len(points) <= 6 and points:
-        ax_t.legend(fontsize=8, frameon=False, loc="upper left")
+        ax_t.legend(fontsize=8, frameon=False, loc="lower right")
     elif points:
         fig.legend(*ax_t.get_legend_handles_labels(), fontsize=7, frameon=False, loc="outside right upper")
     for ax in (ax_a, ax_t):
@@ -196,7 +221,8 @@ def fig_sweep_collisions(agg, title: str | None = None) -> Figure:
         for ax in (ax_a, ax_t):
             ax.text(0.5, 0.5, "collisions are off in every point", ha="center", va="center", transform=ax.transAxes)
     note = f"; {off} point(s) with collisions off left out" if off else ""
-    fig.suptitle(title or f"{agg.title}: binary collisions ({_runs_text(points)}{note})", fontsize=11)
+    fig.suptitle(title or f"{agg.title}\nbinary collisions: ensemble means, 95 % confidence intervals of the mean "
+                 f"(Student t, {_runs_text(points)}{note})", fontsize=11)
     return fig
 
 

@@ -553,15 +553,22 @@ def _distributed():
 
 
 @contextlib.contextmanager
-def local_cluster(workers: int, numba_threads: int = 1, allowed_failures: int = ALLOWED_FAILURES):
+def local_cluster(workers: int, numba_threads: int = 1, allowed_failures: int = ALLOWED_FAILURES,
+                  dashboard: bool = False):
     """A Dask LocalCluster of ``workers`` processes with one task thread each and ``numba_threads`` numba threads
-    per process (NUMBA_NUM_THREADS; BLAS and OpenMP pools at 1); yields a Client, closes both on exit."""
+    per process (NUMBA_NUM_THREADS; BLAS and OpenMP pools at 1); yields a Client, closes both on exit.
+
+    ``dashboard``: serve Dask's dashboard (needs bokeh) on a free port (``client.dashboard_link``); without it the
+    scheduler's small HTTP server still binds a free port, never a fixed one another cluster may hold.
+    """
     distributed = _distributed()
     env = {"NUMBA_NUM_THREADS": str(int(numba_threads)), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
            "MKL_NUM_THREADS": "1"}
     cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR, env=env,
-                                       scheduler_kwargs={"allowed_failures": int(allowed_failures)})
+                                       dashboard_address=":0" if dashboard else None, silence_logs=logging.ERROR,
+                                       env=env, scheduler_kwargs={"allowed_failures": int(allowed_failures),
+                                                                  "dashboard": bool(dashboard),
+                                                                  "dashboard_address": ":0"})
     try:
         with distributed.Client(cluster) as client:
             yield client
@@ -570,7 +577,7 @@ def local_cluster(workers: int, numba_threads: int = 1, allowed_failures: int = 
 
 
 @contextlib.contextmanager
-def _client(client, scheduler, workers, numba_threads, n_tasks, stream):
+def _client(client, scheduler, workers, numba_threads, n_tasks, stream, dashboard=False):
     if client is not None:
         yield client
         return
@@ -589,9 +596,19 @@ def _client(client, scheduler, workers, numba_threads, n_tasks, stream):
     cores = os.cpu_count() or 1
     n = int(workers) if workers else max(1, min(cores, n_tasks))
     threads = int(numba_threads) if numba_threads else max(1, cores // n)
-    print(f"local Dask cluster: {n} worker process(es), {threads} numba thread(s) each", file=stream, flush=True)
-    with local_cluster(n, threads) as c:
+    with local_cluster(n, threads, dashboard=dashboard) as c:
+        link = f", dashboard {c.dashboard_link}" if dashboard and _has_dashboard(c) else ""
+        print(f"local Dask cluster: {n} worker process(es), {threads} numba thread(s) each{link}", file=stream,
+              flush=True)
         yield c
+
+
+def _has_dashboard(client) -> bool:
+    try:
+        return client.run_on_scheduler(lambda dask_scheduler: "dashboard" in dask_scheduler.services and
+                                       "bokeh" in sys.modules)
+    except Exception:
+        return False
 
 
 def warm_kernels(sweep: Sweep) -> None:
@@ -630,12 +647,13 @@ def _write_text(path: Path, text: str):
 
 def run_sweep(sweep: Sweep, out, client=None, scheduler: str | None = None, workers: int | None = None,
               numba_threads: int | None = None, stream=None, on_result: Callable | None = None,
-              write_aggregate: bool = True) -> SweepReport:
+              write_aggregate: bool = True, dashboard: bool = False) -> SweepReport:
     """Compute every run of ``sweep`` that ``out`` does not hold yet, storing each as it arrives.
 
     Runs on ``client`` (a dask.distributed Client) if given, else on the scheduler at ``scheduler``
     ('tcp://host:8786'), else on a LocalCluster of ``workers`` processes (default: one per core, at most one per
-    run) with ``numba_threads`` numba threads each (default: cores / workers). Progress (runs done, left, failed)
+    run) with ``numba_threads`` numba threads each (default: cores / workers; ``dashboard``: Dask's dashboard on a
+    free port, its address printed). Progress (runs done, left, failed)
     and each failure (point, seed, error) go to ``stream`` (stderr). ``on_result(run, path)`` is called in this
     process after each run is stored. Failed runs do not stop the others. On KeyboardInterrupt the tasks not
     finished are cancelled and what was stored stays: calling again continues. Returns a :class:`SweepReport`.
@@ -656,7 +674,7 @@ def run_sweep(sweep: Sweep, out, client=None, scheduler: str | None = None, work
     if pending:
         if client is None and not scheduler:
             warm_kernels(sweep)
-        with _client(client, scheduler, workers, numba_threads, len(pending), stream) as c:
+        with _client(client, scheduler, workers, numba_threads, len(pending), stream, dashboard) as c:
             report.workers = len(c.scheduler_info()["workers"])
             _compute(c, sweep, out, pending, report, len(done), total, stream, on_result)
     report.wall_s = time.perf_counter() - start
@@ -705,7 +723,7 @@ def _compute(client, sweep, out, pending, report, n_done, total, stream, on_resu
                 _fail(report, sweep, run, fut.exception(), bar, fut.traceback())
             fut.release()
             bar.update()
-    except KeyboardInterrupt:
+    except BaseException:   # KeyboardInterrupt, or an error in on_result: stop the rest, keep what is stored
         report.interrupted = True
         client.cancel(list(futures))
         bar.close()
@@ -924,7 +942,8 @@ def cmd_sweep(args) -> int:
         raise UsageError(f"SWEEP.toml: {err}") from None
     out = writable_dir(args.out)
     try:
-        report = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers, numba_threads=args.threads)
+        report = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers, numba_threads=args.threads,
+                           dashboard=True)
     except SweepError as err:
         raise UsageError(str(err)) from None
     print(f"{sweep.name}: {report.total} runs ({report.reused} stored before, {report.computed} computed, "

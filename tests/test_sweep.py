@@ -427,3 +427,19 @@ def test_cli_refuses_workers_with_a_scheduler(tiny_file, tmp_path, capsys):
     assert main(["sweep", str(tiny_file), "--out", str(tmp_path), "--scheduler", "tcp://127.0.0.1:1",
                  "--workers", "2"]) == 2
     assert "--workers" in capsys.readouterr().err
+
+
+def test_cli_on_its_own_local_cluster(tmp_path, capsys):
+    """Without --scheduler the command starts (and stops) a local cluster; a second call finds every run stored."""
+    path = tmp_path / "two-runs.toml"
+    path.write_text("[sweep]\nname = 'two-runs'\nscene = 'copper'\nseeds = 2\n[fixed]\nparticles = 64\n"
+                    "duration = 0.02\n")
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1", "--threads", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "local Dask cluster: 1 worker process(es), 1 numba thread(s) each" in captured.err
+    assert "2/2 runs done, 0 left, 0 failed" in captured.err
+    assert "2 runs (0 stored before, 2 computed, 0 failed)" in captured.out
+    assert len(list((out / sw.RUNS_DIR).glob("*.npz"))) == 2
+    assert main(["sweep", str(path), "--out", str(out)]) == 0
+    assert "2 runs (2 stored before, 0 computed, 0 failed)" in capsys.readouterr().out
