@@ -85,3 +85,16 @@ def single_numba_thread():
     numba.set_num_threads(1)
     yield
     numba.set_num_threads(previous)
+
+
+@pytest.fixture(scope="session")
+def warm_engine():
+    """Compile (or load from numba's cache) the kernels of short runs with and without collisions once, in the test
+    process, so that tests with a time limit on their first frame (the app's) do not time the compiler."""
+    from puffviz.scenes import load_scene
+
+    for collisions in (True, False):
+        sim = load_scene("classroom-puff").with_changes(particles=200, collisions=collisions).build()
+        sim.advance(0.003)
+        sim.snapshot()
+        sim.statistics()
