@@ -374,7 +374,10 @@ def _range(key, spec, where) -> list:
             raw = np.geomspace(start, stop, num)
         else:
             raw = np.linspace(start, stop, num)
-        return [_round(v) for v in raw]
+        values = [_round(v) for v in raw]
+        if key == "particles" and all(v == round(v) for v in values):   # counts from a linear or log range
+            values = [int(round(v)) for v in values]
+        return values
     if log:
         raise SweepError(f"{where}: {key}: log = true goes with num, not step")
     step = spec["step"]

@@ -159,6 +159,20 @@ def test_tiny_sweep_points_and_keys(tiny_file):
     assert sw.run_key(scene.with_changes(tangential_restitution=0.5)) != sweep.runs[0].key
 
 
+def test_ranges(tmp_path):
+    """Ranges against numpy's linspace / geomspace and the plain arithmetic of start + k step (rounded to 12
+    significant digits, so 0.1 steps give 0.3, not 0.30000000000000004)."""
+    path = tmp_path / "ranges.toml"
+    path.write_text("[sweep]\nscene = 'copper'\nseeds = 1\n[fixed]\nduration = 0.01\n[vary]\n"
+                    "particles = { start = 100, stop = 400, num = 4 }\n"
+                    "restitution = { start = 0.7, stop = 1.0, step = 0.1 }\n"
+                    "sample_interval = { start = 1e-4, stop = 1e-3, num = 3, log = true }\n")
+    axes = dict(sw.load_sweep(path).axes)
+    assert axes["particles"] == (100, 200, 300, 400) and all(type(v) is int for v in axes["particles"])
+    assert axes["restitution"] == (0.7, 0.8, 0.9, 1.0)
+    np.testing.assert_allclose(axes["sample_interval"], np.geomspace(1e-4, 1e-3, 3), rtol=1e-11)
+
+
 def test_shipped_sweep_files_are_valid():
     files = sorted((ROOT / "assets" / "sweeps").glob("*.toml"))
     assert len(files) >= 2
@@ -221,6 +235,10 @@ def test_bad_sweep_file_is_refused_before_any_task_starts(client, tmp_path, caps
     path.write_text("[sweep]\nscene = 'copper'\nseeds = 2\n[fixed]\nparticles = 64\nduration = 0.01\n[vary]\n"
                     "restitution = [0.9, 1.0]\nvolume_fraction = [0.0089, 0.02, 0.3]\n")
     count = lambda: client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.transition_counter)
+    idle = lambda: client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks)) == 0
+    deadline = time.time() + 10
+    while not idle() and time.time() < deadline:   # tasks of an earlier test may still be being forgotten
+        time.sleep(0.05)
     before = count()
     out = tmp_path / "out"
     assert main(["sweep", str(path), "--out", str(out), "--scheduler", client.scheduler.address]) == 2
