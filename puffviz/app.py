@@ -452,7 +452,7 @@ def _species_color(name: str, k: int) -> str:
 class _Plots:
     """The three Bokeh figures of one run layout (puffs x species x stations) and their data sources."""
 
-    def __init__(self, labels, species, stations, with_reference: bool, reference_origin):
+    def __init__(self, labels, species, stations, with_reference: bool, reference_origin, lag_window: float):
         from bokeh.models import ColumnDataSource
         from bokeh.plotting import figure
 
@@ -503,14 +503,16 @@ class _Plots:
         r11_title = "R11(Δt) at the stations"
         if len(names) > 1:
             r11_title += f" ({names[0]})"
+        if several:
+            r11_title += " (dashed: without collisions)"
         self.fig_r11 = figure(title=r11_title, x_axis_label="Δt (ms)", y_axis_label="R11", y_range=(-0.25, 1.05),
-                              **common)
+                              x_range=(0.0, max(lag_window * MS, 1.0)), **common)
         for r in range(n_r):
             dash = RUN_DASH.get(self.labels[r], "solid")
             for st, y in enumerate(self.stations):
-                lab = f"y/M = {y:g}" + (f", {self.labels[r]}" if several else "")
+                legend = {} if r < n_r - 1 else {"legend_label": f"y/M = {y:g}"}   # one entry per station
                 self.fig_r11.line("lag", f"r11_{r}_{st}", source=self.r11, line_width=2, line_dash=dash,
-                                  color=STATION_COLORS[st % len(STATION_COLORS)], legend_label=lab)
+                                  color=STATION_COLORS[st % len(STATION_COLORS)], **legend)
         for fig in (self.fig_x2, self.fig_up2, self.fig_r11):
             fig.title.text_font_size = "11pt"
             fig.min_border_left = 50
@@ -659,10 +661,11 @@ class PuffApp(pn.viewable.Viewer):
                         raise ValueError("must be 1 or 0 (true or false)")
                     v = low in ("1", "true", "yes", "on")
                 elif isinstance(p, param.Integer):
-                    v = int(str(value).strip())
                     lo, hi = p.bounds
-                    if not lo <= v <= hi:
+                    text = str(value).strip()
+                    if not (text.lstrip("+-").isdigit() and lo <= int(text) <= hi):
                         raise ValueError(f"must be an integer from {lo} to {hi}")
+                    v = int(text)
                 elif isinstance(p, param.Number):
                     v = float(str(value).strip())
                     lo, hi = p.bounds
@@ -897,7 +900,9 @@ class PuffApp(pn.viewable.Viewer):
         with_ref = REFERENCE_SPECIES in [s.lower() for s in frame.species]
         self._sl_points = _sl_reference() if with_ref else None
         origin = None if self._sl_points is None else self._sl_points.origin_y_over_m
-        self._plots = _Plots(frame.labels, frame.species, frame.stations, self._sl_points is not None, origin)
+        lag = frame.statistics[0].lag
+        self._plots = _Plots(frame.labels, frame.species, frame.stations, self._sl_points is not None, origin,
+                             float(lag[-1]) if len(lag) else 0.0)
         self.plot_row.objects = [pn.pane.Bokeh(self._plots.fig_x2, sizing_mode="stretch_width"),
                                  pn.pane.Bokeh(self._plots.fig_up2, sizing_mode="stretch_width"),
                                  pn.pane.Bokeh(self._plots.fig_r11, sizing_mode="stretch_width")]
