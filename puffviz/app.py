@@ -238,7 +238,12 @@ class PuffWorker:
         return self.thread.is_alive()
 
     # -------------------------------------------------------------- the thread
+    numba_threads = None      # numba threads of the worker's engine calls (None: numba's default)
+
     def _loop(self) -> None:
+        if self.numba_threads:
+            import numba
+            numba.set_num_threads(min(int(self.numba_threads), numba.config.NUMBA_NUM_THREADS))
         try:
             while not self._stop.is_set():
                 t_start = time.perf_counter()

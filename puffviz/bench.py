@@ -708,7 +708,7 @@ def _plot_drag(path: Path, sp, lifetime, n_time) -> str:
 
 
 # ---------------------------------------------------------------------- registry, report, command line
-from . import bench_collisions, bench_sweep  # noqa: E402  (their sections use the helpers above)
+from . import bench_app, bench_collisions, bench_sweep  # noqa: E402  (their sections use the helpers above)
 
 SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
     "copper": ("the copper scene without collisions: cold and warm wall time", section_copper),
@@ -720,6 +720,7 @@ SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
                    bench_collisions.section_neighbours),
     "scaling": ("time per simulated second from 10^3 to 10^6 particles", bench_collisions.section_scaling),
     "sweep": ("the same sweep on 1 and 2 local Dask workers: speed-up, overhead per run", bench_sweep.section_sweep),
+    "app": ("the app in Chromium: view updates per second, first frame, control latency, plot lag", bench_app.section_app),
 }
 
 
