@@ -28,8 +28,11 @@ import numpy as np
 
 from .contact import MAX_ITERATIONS, _image, contact_time, resolve, separate_pressed
 from .kernels import own_event, sample_pass
-from .kernels_snapshot import evaluate_all_serial
 from .motion import move_to, set_drag
+
+# particles whose reserve exceeds FAST_RESERVE x the mean are "fast": the grid's cells are sized for the others, and
+# the fast ones find their partners further out (and among themselves, on a grid of their own)
+FAST_RESERVE = 2.0
 
 # counters
 (C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
@@ -336,7 +339,7 @@ def pair_grid(p, extent, cell, periods):
 
     p (N, 3) m; extent (N,) m; cell: the smallest cell width, at least 2 max(extent) for the pairs that matter
     (pairs of larger extents than cell/2 are only found if within adjacent cells); periods (3,) m, 0 = open.
-    A periodic dimension with fewer than 3 cells is one cell; the grid holds at most 4N + 64 cells (wider cells
+    A periodic dimension with fewer than 3 cells is one cell; the grid holds at most 8N + 64 cells (wider cells
     otherwise). Returns (pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items).
     """
     n = p.shape[0]
@@ -359,7 +362,7 @@ def pair_grid(p, extent, cell, periods):
                 ncell[c] = int((hi[c] - lo[c]) / cell) + 1
                 inv[c] = 1.0 / cell
         total = ncell[0] * ncell[1] * ncell[2]
-        if total <= 4 * n + 64:
+        if total <= 8 * n + 64:
             break
         cell *= 1.2
     cell_xyz = np.empty((n, 3), np.int64)
@@ -388,95 +391,114 @@ def pair_grid(p, extent, cell, periods):
                 x -= periods[c] * math.floor(x / periods[c])
             sp[q, c] = x
         sr[q] = extent[i]
-    half = np.empty(3)
-    for c in range(3):
-        half[c] = 0.5 * periods[c]
-    # half stencil over the dimensions that have more than one cell (or are open)
-    stencil = np.zeros((13, 3), np.int64)
-    n_st = 0
-    for ox in range(-1, 2):
-        for oy in range(-1, 2):
-            for oz in range(-1, 2):
-                if ox < 0 or (ox == 0 and oy < 0) or (ox == 0 and oy == 0 and oz <= 0):
-                    continue
-                if (ox != 0 and periods[0] > 0.0 and ncell[0] == 1) or \
-                        (oy != 0 and periods[1] > 0.0 and ncell[1] == 1) or \
-                        (oz != 0 and periods[2] > 0.0 and ncell[2] == 1):
-                    continue
-                stencil[n_st, 0] = ox
-                stencil[n_st, 1] = oy
-                stencil[n_st, 2] = oz
-                n_st += 1
     pi = np.empty(2 * n + 1024, np.int64)
     pj = np.empty(2 * n + 1024, np.int64)
     n_pairs = 0
-    ny_nz = ncell[1] * ncell[2]
-    for k in range(total):
-        a0 = cell_start[k]
-        a1 = cell_start[k + 1]
-        if a0 == a1:
-            continue
-        cz0 = k % ncell[2]
-        cy0 = (k // ncell[2]) % ncell[1]
-        cx0 = k // ny_nz
-        for s_ in range(-1, n_st):
-            if s_ < 0:
-                b0 = a0
-                b1 = a1
-            else:
-                cx = cx0 + stencil[s_, 0]
-                cy = cy0 + stencil[s_, 1]
-                cz = cz0 + stencil[s_, 2]
-                if cx < 0 or cx >= ncell[0]:
-                    if periods[0] == 0.0:
-                        continue
-                    cx = cx + ncell[0] if cx < 0 else cx - ncell[0]
-                if cy < 0 or cy >= ncell[1]:
-                    if periods[1] == 0.0:
-                        continue
-                    cy = cy + ncell[1] if cy < 0 else cy - ncell[1]
-                if cz < 0 or cz >= ncell[2]:
-                    if periods[2] == 0.0:
-                        continue
-                    cz = cz + ncell[2] if cz < 0 else cz - ncell[2]
-                k2 = (cx * ncell[1] + cy) * ncell[2] + cz
-                b0 = cell_start[k2]
-                b1 = cell_start[k2 + 1]
-                if b0 == b1:
+    n0 = ncell[0]
+    n1 = ncell[1]
+    n2 = ncell[2]
+    # a periodic dimension of 3 or more cells: a neighbour cell across the boundary is its image shifted by one
+    # period (the minimum image for pairs closer than a cell width); of one cell: the minimum image pair by pair
+    per = np.empty(3, np.bool_)
+    one = np.empty(3, np.bool_)
+    for c in range(3):
+        per[c] = periods[c] > 0.0
+        one[c] = per[c] and ncell[c] == 1
+    # the half stencil as rows along z, whose cells are contiguous in the sorted order: for the particle at qa in
+    # cell (cx, cy, cz), the rows (cx+1, cy-1..cy+1) and (cx, cy+1), each over cz-1..cz+1, and the rest of its own
+    # row: cz after qa, and cz+1
+    for cx0 in range(n0):
+        for cy0 in range(n1):
+            for cz0 in range(n2):
+                k = (cx0 * n1 + cy0) * n2 + cz0
+                a0 = cell_start[k]
+                a1 = cell_start[k + 1]
+                if a0 == a1:
                     continue
-            for qa in range(a0, a1):
-                xa = sp[qa, 0]
-                ya = sp[qa, 1]
-                za = sp[qa, 2]
-                ra = sr[qa]
-                for qb in range(a0 + (qa - a0) + 1 if s_ < 0 else b0, b1):
-                    cut = ra + sr[qb]
-                    dy = sp[qb, 1] - ya
-                    if periods[1] > 0.0:
-                        if dy > half[1]:
-                            dy -= periods[1]
-                        elif dy < -half[1]:
-                            dy += periods[1]
-                    if dy > cut or dy < -cut:
-                        continue
-                    dx = sp[qb, 0] - xa
-                    if periods[0] > 0.0:
-                        if dx > half[0]:
-                            dx -= periods[0]
-                        elif dx < -half[0]:
-                            dx += periods[0]
-                    dz = sp[qb, 2] - za
-                    if periods[2] > 0.0:
-                        if dz > half[2]:
-                            dz -= periods[2]
-                        elif dz < -half[2]:
-                            dz += periods[2]
-                    if dx * dx + dy * dy + dz * dz <= cut * cut:
-                        if n_pairs == pi.shape[0]:
-                            pi, pj = _grow_pairs(pi, pj, n_pairs)
-                        pi[n_pairs] = cell_items[qa]
-                        pj[n_pairs] = cell_items[qb]
-                        n_pairs += 1
+                for row in range(5):
+                    if row < 3:
+                        cx = cx0 + 1
+                        cy = cy0 + row - 1
+                    elif row == 3:
+                        cx = cx0
+                        cy = cy0 + 1
+                    else:
+                        cx = cx0
+                        cy = cy0
+                    sx = 0.0
+                    sy = 0.0
+                    if row < 3 and one[0] or (row < 4 and row != 1 and one[1]):
+                        continue   # that neighbour is the cell itself (a periodic dimension of one cell)
+                    if cx >= n0:
+                        if not per[0]:
+                            continue
+                        cx -= n0
+                        sx = periods[0]
+                    if cy < 0 or cy >= n1:
+                        if not per[1]:
+                            continue
+                        sy = -periods[1] if cy < 0 else periods[1]
+                        cy = cy + n1 if cy < 0 else cy - n1
+                    base = (cx * n1 + cy) * n2
+                    # the row's z range in up to three pieces: below the wrap, the main part, above the wrap
+                    z_lo = cz0 - 1 if row < 4 else cz0
+                    z_hi = cz0 + 1
+                    if one[2]:
+                        z_lo = 0
+                        z_hi = 0
+                    elif not per[2]:
+                        z_lo = max(z_lo, 0)
+                        z_hi = min(z_hi, n2 - 1)
+                    for piece in range(3):
+                        sz = 0.0
+                        if piece == 0:
+                            if z_lo >= 0:
+                                continue
+                            b0 = cell_start[base + n2 - 1]
+                            b1 = cell_start[base + n2]
+                            sz = -periods[2]
+                        elif piece == 1:
+                            m0 = max(z_lo, 0)
+                            m1 = min(z_hi, n2 - 1)
+                            if m1 < m0:
+                                continue
+                            b0 = cell_start[base + m0]
+                            b1 = cell_start[base + m1 + 1]
+                        else:
+                            if z_hi < n2:
+                                continue
+                            b0 = cell_start[base]
+                            b1 = cell_start[base + 1]
+                            sz = periods[2]
+                        if b0 == b1:
+                            continue
+                        for qa in range(a0, a1):
+                            xa = sp[qa, 0] - sx
+                            ya = sp[qa, 1] - sy
+                            za = sp[qa, 2] - sz
+                            ra = sr[qa]
+                            start = b0
+                            if row == 4 and piece == 1:
+                                start = qa + 1   # own cell: the particles after qa; then the next cell
+                            for qb in range(start, b1):
+                                cut = ra + sr[qb]
+                                dy = sp[qb, 1] - ya
+                                if one[1]:
+                                    dy -= periods[1] * math.floor(dy / periods[1] + 0.5)
+                                if dy > cut or dy < -cut:
+                                    continue
+                                dx = sp[qb, 0] - xa
+                                if one[0]:
+                                    dx -= periods[0] * math.floor(dx / periods[0] + 0.5)
+                                dz = sp[qb, 2] - za
+                                if one[2]:
+                                    dz -= periods[2] * math.floor(dz / periods[2] + 0.5)
+                                if dx * dx + dy * dy + dz * dz <= cut * cut:
+                                    if n_pairs == pi.shape[0]:
+                                        pi, pj = _grow_pairs(pi, pj, n_pairs)
+                                    pi[n_pairs] = cell_items[qa]
+                                    pj[n_pairs] = cell_items[qb]
+                                    n_pairs += 1
     return pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items
 
 
@@ -501,29 +523,63 @@ def build_block(state, phys, t0, t1, counters):
     s_stamp = state.stamp
     s_te = state.t_eddy
     s_tr = state.t_refresh
-    p, vel = evaluate_all_serial(state, phys, t0)
-    w0 = vel[:, 0].mean()
-    w1 = vel[:, 1].mean()
-    w2 = vel[:, 2].mean()
+    # positions and velocities at t0, and per particle two bounds over the block, in one pass (the transcendental
+    # functions are shared): lag, the bound of |x_i(t) - p_i - v_i(t0) (t - t0)| (the curvature of the path), and
+    # the reserve, the bound of |x_i(t) - p_i - W (t - t0)| with W the mean velocity (see _travel_bound)
+    p = np.empty((n, 3))
+    vel = np.empty((n, 3))
     span = t1 - t0
+    lag = np.empty(n)
+    w0 = 0.0
+    w1 = 0.0
+    w2 = 0.0
+    for i in range(n):
+        s = t0 - s_t0[i]
+        slip2 = 0.0
+        if ballistic:
+            acc2 = 0.0
+            for c in range(3):
+                ac = s_a[i, c]
+                p[i, c] = s_x0[i, c] + s_v0[i, c] * s + 0.5 * ac * s * s
+                vel[i, c] = s_v0[i, c] + ac * s
+                acc2 += ac * ac
+            lag[i] = 0.5 * math.sqrt(acc2) * span * span
+        else:
+            ti = s_tau[i]
+            em1 = -math.expm1(-s / ti)
+            for c in range(3):
+                ac = s_a[i, c]
+                b = s_v0[i, c] - ac
+                p[i, c] = s_x0[i, c] + ac * s + b * ti * em1
+                v = ac + b * (1.0 - em1)
+                vel[i, c] = v
+                slip2 += (ac - v) ** 2
+            # x - x(t0) - v(t0) s = (a - v(t0)) (s - tau (1 - e^(-s/tau))), monotone in s
+            lag[i] = math.sqrt(slip2) * max(span + ti * math.expm1(-span / ti), 0.0)
+        w0 += vel[i, 0]
+        w1 += vel[i, 1]
+        w2 += vel[i, 2]
+    w0 /= n
+    w1 /= n
+    w2 /= n
     reserve = np.empty(n)
     fast = np.zeros(n, np.bool_)
     r_sum = 0.0
     r_max = 0.0
     d_max = 0.0
-    lag = np.empty(n)   # bound of |x_i(t) - p_i - v_i(t0) (t - t0)| over the block: the curvature of the path
     for i in range(n):
-        lag[i] = _travel_bound(s_t0, s_v0, s_a, s_tau, i, t0, vel[i, 0], vel[i, 1], vel[i, 2], span, ballistic)
-        r = 1.02 * _travel_bound(s_t0, s_v0, s_a, s_tau, i, t0, w0, w1, w2, span, ballistic) + 1e-12 * s_d[i]
+        dv2 = (vel[i, 0] - w0) ** 2 + (vel[i, 1] - w1) ** 2 + (vel[i, 2] - w2) ** 2
+        # _travel_bound with W: |v(t0) - W| s plus the same curvature term
+        r = 1.02 * (math.sqrt(dv2) * span + lag[i]) + 1e-12 * s_d[i]
         reserve[i] = r
         r_sum += r
         r_max = max(r_max, r)
-        d_max = max(d_max, state.diameter[i])
+        d_max = max(d_max, s_d[i])
     for c in range(3):
         if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
             return False, _empty_block(n)
     counters[C_BLOCKS] += 1
-    r_cell = min(r_max, 3.0 * r_sum / n)
+    r_cell = min(r_max, FAST_RESERVE * r_sum / n)
     for i in range(n):
         fast[i] = reserve[i] > r_cell
     # the grid: cells at least d_max + 2 r_cell wide; candidate pairs by the half-stencil sweep
@@ -547,9 +603,24 @@ def build_block(state, phys, t0, t1, counters):
             reach_cells[c] = int(math.ceil(reach * inv[c]))
         pi, pj, n_pairs = _scan_far(s_d, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i,
                                     reach_cells, True, pi, pj, n_pairs)
-        for g in range(f + 1, n_fast):
-            j = fast_list[g]
-            if _cells_near(cell_xyz, ncell, periods, i, j) or not _is_candidate(s_d, p, reserve, periods, i, j):
+    # fast pairs: a grid of their own (cells wide enough for the largest reserve); pairs in adjacent cells of the main
+    # grid were found by the stencil pass already
+    if n_fast > 1:
+        fl = fast_list[:n_fast]
+        fp = np.empty((n_fast, 3))
+        fe = np.empty(n_fast)
+        fe_max = 0.0
+        for f in range(n_fast):
+            i = fl[f]
+            for c in range(3):
+                fp[f, c] = p[i, c]
+            fe[f] = extent[i]
+            fe_max = max(fe_max, extent[i])
+        qi, qj, nq = pair_grid(fp, fe, 2.0 * fe_max, np.array(periods))[:3]
+        for q in range(nq):
+            i = fl[qi[q]]
+            j = fl[qj[q]]
+            if _cells_near(cell_xyz, ncell, periods, i, j):
                 continue
             if n_pairs == pi.shape[0]:
                 pi, pj = _grow_pairs(pi, pj, n_pairs)

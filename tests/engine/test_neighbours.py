@@ -1,0 +1,54 @@
+"""The engine's cell-grid pair search (engine.collisions.pair_grid) against all pairs checked by numpy.
+
+Reference: every pair (i < j) with |minimum image of p_j - p_i| <= extent_i + extent_j, from the full distance matrix.
+Cases: random points and extents in boxes that are periodic in none, some or all dimensions, with periods of one
+cell (minimum image pair by pair), of three cells (every cell a neighbour of every other across the boundary) and of
+many, points given outside the box (the grid wraps them), and cells from exactly the largest cut to 1.5 times it.
+Exact comparison of the pair sets: a pair search is right or wrong, there is no tolerance.
+"""
+
+import numpy as np
+import pytest
+
+from engine.collisions import pair_grid
+
+
+def all_pairs(p, extent, periods):
+    d = p[None, :, :] - p[:, None, :]
+    for c in range(3):
+        if periods[c] > 0:
+            d[..., c] -= periods[c] * np.round(d[..., c] / periods[c])
+    close = np.sqrt((d ** 2).sum(-1)) <= extent[:, None] + extent[None, :]
+    i, j = np.nonzero(np.triu(close, 1))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def grid_pairs(p, extent, cell, periods):
+    pi, pj, n = pair_grid(p, extent, cell, periods)[:3]
+    a = np.minimum(pi[:n], pj[:n])
+    b = np.maximum(pi[:n], pj[:n])
+    found = list(zip(a.tolist(), b.tolist()))
+    assert len(set(found)) == n, "a pair was reported twice"
+    return set(found)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pair_grid_finds_exactly_the_close_pairs(seed):
+    rng = np.random.default_rng(seed)
+    for trial in range(40):
+        n = int(rng.integers(2, 250))
+        side = rng.uniform(1.0, 5.0)
+        periods = np.array([side if rng.random() < 0.6 else 0.0,
+                            side * rng.uniform(0.5, 2.0) if rng.random() < 0.5 else 0.0,
+                            side if rng.random() < 0.6 else 0.0])
+        box = np.where(periods > 0, periods, side)
+        p = rng.uniform(0, 1, (n, 3)) * box
+        if rng.random() < 0.3:
+            p += rng.integers(-3, 4, 3) * box          # images of the box: the grid must wrap them
+        extent = rng.uniform(0.01, 0.15, n) * side / rng.choice([1, 2, 5, 10])
+        cell = 2 * extent.max() * rng.uniform(1.0, 1.5)
+        ncell = pair_grid(p, extent, cell, periods)[3]
+        got = grid_pairs(p, extent, cell, periods)
+        want = all_pairs(p, extent, periods)
+        assert got == want, (f"trial {trial}: n = {n}, periods {periods.tolist()}, cells {ncell.tolist()}: "
+                             f"{len(got - want)} extra, {len(want - got)} missed")
