@@ -1,4 +1,4 @@
-"""The ``puffviz`` command line: ``puffviz run | figures | calibrate | bench``.
+"""The ``puffviz`` command line: ``puffviz run | figures | calibrate | bench | movie | export | sweep``.
 
 ``main(argv)`` returns the exit status: 0 on success, 2 on bad input (a one-line message naming the flag, no
 traceback). Subcommands living in other modules (``calibrate``, ``bench``) add themselves through

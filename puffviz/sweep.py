@@ -591,7 +591,9 @@ def _client(client, scheduler, workers, numba_threads, n_tasks, stream, dashboar
         except (OSError, TimeoutError) as err:
             raise SweepError(f"--scheduler: cannot connect to {scheduler!r}: {err}") from None
         try:
-            print(f"scheduler {scheduler}: {len(c.scheduler_info()['workers'])} worker(s)", file=stream, flush=True)
+            n = len(c.scheduler_info()["workers"])
+            print(f"scheduler {scheduler}: {n} worker(s)" + ("; the runs wait until workers join" if n == 0 else ""),
+                  file=stream, flush=True)
             yield c
         finally:
             c.close()
@@ -846,6 +848,9 @@ def aggregate(out) -> SweepAggregate:
                 stats[q] = ensemble(np.stack([a[q] for a in found]))
             stats["collisions_total"] = ensemble(np.array([a["collisions"][-1] if len(a["collisions"]) else 0
                                                            for a in found], float))
+        if len(engines) > 1:
+            print(f"warning: {out}: the runs of point {entry['label']!r} come from {len(engines)} engine versions "
+                  f"({', '.join(sorted(engines))}); delete runs/ to compute them all with one", file=sys.stderr)
         points.append(PointAggregate(index=int(entry["index"]), values=dict(entry["values"]), label=entry["label"],
                                      info=entry, n_runs=len(found), n_expected=len(entry["runs"]), seeds=seeds,
                                      time=time_, lag=lag, stations=stations, stats=stats,

@@ -461,3 +461,17 @@ def test_cli_on_its_own_local_cluster(tmp_path, capsys):
     assert len(list((out / sw.RUNS_DIR).glob("*.npz"))) == 2
     assert main(["sweep", str(path), "--out", str(out)]) == 0
     assert "2 runs (2 stored before, 0 computed, 0 failed)" in capsys.readouterr().out
+
+
+def test_runs_of_two_engine_versions_are_flagged(computed, tmp_path, capsys):
+    import shutil
+    sweep, out, _ = computed
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    run = sweep.runs[0]
+    arrays, meta = sw.load_run(sw.run_path(copy, run.key))
+    sw.save_run(copy, run, {"arrays": arrays, "info": {**meta, "engine": "engine-0000000000000000"}})
+    agg = sw.aggregate(copy)
+    assert agg.points[0].engines == sorted({meta["engine"], "engine-0000000000000000"})
+    assert "2 engine versions" in capsys.readouterr().err
+    assert [len(p.engines) for p in agg.points[1:]] == [1, 1, 1]
