@@ -165,9 +165,9 @@ def section_sweep(cfg) -> SectionResult:
                   "trivial task round trip (ms)", "cluster start (s)", "worker warm-up (s)"], table), "",
           f"Same runs in this process without Dask, one after another on 1 numba thread: {_fmt_t(serial_s)} s; "
           f"Dask on 1 worker adds {_fmt_t(dask_vs_serial, 1e-3)} ms per run to that. "
-          f"Results of every configuration bitwise identical: {'yes' if identical else 'NO'}. A run takes "
-          f"{slower:.2f} times as long on 2 workers at once as on 1 (sum of run times; the cores are shared with "
-          f"each other and with whatever else runs on the machine), which bounds the speed-up below 2.", "",
+          f"Results of every configuration bitwise identical: {'yes' if identical else 'NO'}. The runs took "
+          f"{slower:.2f} times as long each with 2 workers running at once as with 1 (sums of run times; the two "
+          f"cores are shared with each other and with whatever else runs on the machine).", "",
           "Overhead per run = (workers x sweep wall - sum of the runs' own wall times) / runs: worker time spent "
           "on anything but running a scene (scheduling, sending the scene, returning and storing the arrays, and "
           "workers idle at the end of the sweep when runs do not divide evenly). The trivial tasks measure Dask "
