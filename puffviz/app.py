@@ -56,13 +56,11 @@ CM2 = 1e4           # m² -> cm², m²/s² -> cm²/s²
 MS = 1e3            # s -> ms
 
 FRAME_PERIOD = 0.08            # s: the worker aims at one view update every 80 ms (12.5 per second)
-PULL_PERIOD_MS = 40            # the page takes the latest frame this often (twice the frame rate: no frame waits long)
+PULL_PERIOD_MS = 20            # the page takes the latest frame this often (four times the frame rate)
 RENDER_MARGIN = 0.006          # s of each frame for snapshots, statistics and bookkeeping
 MIN_IDLE = 0.012               # s of each frame left to the page's event loop (the engine and VTK hold the GIL)
 MIN_STEP = 1e-5                # s: the smallest simulated step of a frame (a frame always moves the run on)
 VIEW_SIZE = (1024, 576)        # pixels of the 3-D picture (16:9; the page scales it to the width it has)
-PLOT_PERIOD = 0.2              # s: the plots take new data at most this often while running (each redraw costs the
-                               # browser more than a new picture; the plots stay within 0.2 s of the picture)
 JPEG_QUALITY = 80
 MAX_PARTICLES = 100_000
 DEFAULT_SCENE = "copper"
@@ -181,6 +179,7 @@ class PuffWorker:
         self._origin = []            # per puff: None or (t0, reference positions (n, 2), mask)
         self._origin_curves = []
         self._shown_running = None   # the running state the last frame showed
+        self._advanced_last = False  # the last loop advanced the run
         self.thread = threading.Thread(target=self._loop, name="puffviz-worker", daemon=True)
         self.thread.start()
 
@@ -266,14 +265,18 @@ class PuffWorker:
                 if self.view is not None and view_dirty:
                     self._apply_view(view_cfg)
                     draw = True
-                if self.puffs is not None and not self._finished and (running or steps):
+                if self._shown_running is not None and self._shown_running != running:
+                    draw = True         # play or pause: the page's status follows at once
+                # a control is answered with a frame before the next step (but a stream of control changes, such as
+                # a dragged slider, still lets every other frame advance)
+                answer_first = draw and not steps and self._advanced_last
+                self._advanced_last = False
+                if self.puffs is not None and not self._finished and (running or steps) and not answer_first:
                     try:
                         self._advance(speed if running else None, steps)
-                        draw = True
+                        self._advanced_last = draw = True
                     except Exception as err:  # noqa: BLE001 - any failure of a step goes to the page
                         self._fail("the simulation step failed", err)
-                if self._shown_running is not None and self._shown_running != self._running:
-                    draw = True         # play or pause: the page's status follows at once
                 if draw and self.view is not None and self.puffs is not None:
                     try:
                         self._publish(view_cfg)
@@ -508,8 +511,6 @@ class _Plots:
         r11_title = "R11(Δt) at the stations"
         if len(names) > 1:
             r11_title += f" ({names[0]})"
-        if several:
-            r11_title += " (dashed: without collisions)"
         self.fig_r11 = figure(title=r11_title, x_axis_label="Δt (ms)", y_axis_label="R11", y_range=(-0.25, 1.05),
                               x_range=(0.0, max(lag_window * MS, 1.0)), **common)
         for r in range(n_r):
@@ -518,6 +519,10 @@ class _Plots:
                 legend = {} if r < n_r - 1 else {"legend_label": f"y/M = {y:g}"}   # one entry per station
                 self.fig_r11.line("lag", f"r11_{r}_{st}", source=self.r11, line_width=2, line_dash=dash,
                                   color=STATION_COLORS[st % len(STATION_COLORS)], **legend)
+        if several and self.stations:
+            for lab in self.labels:      # what the dashes mean, as legend entries without data
+                self.fig_r11.line([], [], color="#666666", line_width=2, line_dash=RUN_DASH.get(lab, "solid"),
+                                  legend_label=lab)
         for fig in (self.fig_x2, self.fig_up2, self.fig_r11):
             fig.title.text_font_size = "11pt"
             fig.min_border_left = 50
@@ -588,7 +593,7 @@ class PuffApp(pn.viewable.Viewer):
 
     Every control is a parameter (the same names as the scene and ``engine.Params`` fields), so the app can be
     driven from Python as well as from the page. ``PuffApp(...)`` starts its worker thread at once; the page
-    ``refresh``-es every 40 ms; :meth:`close` (called when the browser tab closes) stops the worker.
+    ``refresh``-es every 20 ms; :meth:`close` (called when the browser tab closes) stops the worker.
     """
 
     scene = param.Selector(default=DEFAULT_SCENE, objects=_scene_titles(), doc="scene preset (assets/scenes)")
@@ -628,7 +633,6 @@ class PuffApp(pn.viewable.Viewer):
         self._callback = None
         self._closed = False
         self._served = bool(pn.state.served)     # (inspects the call stack: slow, asked once)
-        self._plots_at = -math.inf
         self.frames_shown = 0
         self.last_error = None
         self.worker = PuffWorker(self.run_config(), self.view_config(), self.speed / MS)
@@ -802,7 +806,8 @@ class PuffApp(pn.viewable.Viewer):
         if self.playing:
             self._play_widget.label = "❚❚  Pause"
             self._play_widget.color = "warning"
-        self._step_widget = W.Button(label="Step 1 sample", sizing_mode="stretch_width")
+        self._step_widget = W.Button(label="Step", sizing_mode="stretch_width",
+                                     description="pause and advance by one statistics sample (1 ms for the puffs)")
         self._step_widget.on_click(self.step)
         self._reset_widget = W.Button(label="↺  Reset", sizing_mode="stretch_width")
         self._reset_widget.on_click(self.reset)
@@ -881,10 +886,7 @@ class PuffApp(pn.viewable.Viewer):
             now = time.perf_counter()
             if frame.run_id != self._shown_run:
                 self._new_plots(frame)
-                self._plots_at = -math.inf
-            if not frame.running or now - self._plots_at >= PLOT_PERIOD:
-                self._plots.update(frame, self._sl_points)
-                self._plots_at = now
+            self._plots.update(frame, self._sl_points)
             self.image.object = frame.jpeg
             self._frames_shown.append(now)
             while self._frames_shown and now - self._frames_shown[0] > RATE_WINDOW:

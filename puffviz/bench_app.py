@@ -365,3 +365,22 @@ def section_app(cfg):
           "(the readouts and the picture arrive in one message).\n\n"
           + _table(["quantity", "value", "target"], rows))
     return SectionResult("app", "The app in a browser", md, data={"runs": runs})
+
+
+def screenshot_app(path, query: str = "compare=1&speed=1000", until_ms: float = 450.0,
+                   viewport=(1600, 1250), timeout: float = 900.0) -> dict:
+    """Serve the app, run the page given by ``query`` until the readout shows ``until_ms`` of simulated time, pause
+    and save a screenshot of the whole page to ``path`` (how ``assets/app.png`` is made). Returns the last readout."""
+    with ServedApp() as server, launch_chromium() as browser:
+        page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+        page.goto(server.url(query))
+        probe = PageProbe(page)
+        probe.wait_readout(lambda r: r["seq"] >= 1, timeout=120)
+        _click(page, "Play")
+        probe.wait_readout(lambda r: r["t"] * 1000.0 >= until_ms, timeout=timeout)
+        _click(page, "Pause")
+        last = probe.wait_readout(lambda r: r["status"] == "paused", timeout=30, after=probe.last_input())
+        time.sleep(1.0)
+        page.screenshot(path=str(path), full_page=True)
+        page.close()
+    return last
