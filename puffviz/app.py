@@ -516,13 +516,10 @@ class _Plots:
         for r in range(n_r):
             dash = RUN_DASH.get(self.labels[r], "solid")
             for st, y in enumerate(self.stations):
-                legend = {} if r < n_r - 1 else {"legend_label": f"y/M = {y:g}"}   # one entry per station
+                # one legend entry per station (solid, the last run); in compare the dashed lines share one entry
+                lab = f"y/M = {y:g}" if r == n_r - 1 else f"{self.labels[r]} (dashed)"
                 self.fig_r11.line("lag", f"r11_{r}_{st}", source=self.r11, line_width=2, line_dash=dash,
-                                  color=STATION_COLORS[st % len(STATION_COLORS)], **legend)
-        if several and self.stations:
-            for lab in self.labels:      # what the dashes mean, as legend entries without data
-                self.fig_r11.line([], [], color="#666666", line_width=2, line_dash=RUN_DASH.get(lab, "solid"),
-                                  legend_label=lab)
+                                  color=STATION_COLORS[st % len(STATION_COLORS)], legend_label=lab)
         for fig in (self.fig_x2, self.fig_up2, self.fig_r11):
             fig.title.text_font_size = "11pt"
             fig.min_border_left = 50
@@ -532,6 +529,7 @@ class _Plots:
             fig.legend.label_text_font_size = "9pt"
             fig.legend.background_fill_alpha = 0.75
             fig.legend.click_policy = "hide"
+        self.fig_up2.legend.location = "bottom_right"      # <u_p²> rises to a peak and decays: keep its top clear
         if self.stations:
             self.fig_r11.legend.location = "top_right"
         self.n_rows = 0

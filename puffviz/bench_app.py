@@ -368,7 +368,7 @@ def section_app(cfg):
 
 
 def screenshot_app(path, query: str = "compare=1&speed=1000", until_ms: float = 450.0,
-                   viewport=(1600, 1250), timeout: float = 900.0) -> dict:
+                   viewport=(1600, 1120), timeout: float = 900.0) -> dict:
     """Serve the app, run the page given by ``query`` until the readout shows ``until_ms`` of simulated time, pause
     and save a screenshot of the whole page to ``path`` (how ``assets/app.png`` is made). Returns the last readout."""
     with ServedApp() as server, launch_chromium() as browser:
