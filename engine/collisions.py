@@ -81,7 +81,7 @@ def _empty_block(n):
     return Block(np.zeros((1, 3)), np.zeros(1), np.zeros(1, np.bool_), z.copy(), np.ones(3, np.int64), np.ones(3),
                  np.zeros(3), np.zeros((1, 3), np.int64), np.zeros(2, np.int64), z.copy(), z.copy(), z.copy(),
                  np.zeros(2, np.int64), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(1),
-                 np.zeros((1, 5), np.int64), np.zeros(7), np.zeros(3, np.int64))
+                 np.zeros((1, 5), np.int64), np.zeros(8), np.zeros(3, np.int64))
 
 
 # ---------------------------------------------------------------------------- event heap
@@ -218,7 +218,7 @@ def _wrap(c, n, periodic):
 
 @nb.njit(cache=True)
 def _scan_far(diameter, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells, skip_near,
-              pi, pj, n_pairs):
+              with_fast, pi, pj, n_pairs):
     """Slow candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
 
     Fast partners (reserve above the cell's) are not looked for here but in the short list of fast particles.
@@ -266,7 +266,7 @@ def _scan_far(diameter, p, reserve, fast, periods, ncell, cell_xyz, cell_start, 
                     j = cell_items[q]
                     if j == i:
                         continue
-                    if fast[j]:
+                    if fast[j] and not with_fast:
                         continue
                     if not _is_candidate(diameter, p, reserve, periods, i, j):
                         continue
@@ -602,7 +602,7 @@ def build_block(state, phys, t0, t1, counters):
         for c in range(3):
             reach_cells[c] = int(math.ceil(reach * inv[c]))
         pi, pj, n_pairs = _scan_far(s_d, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i,
-                                    reach_cells, True, pi, pj, n_pairs)
+                                    reach_cells, True, False, pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest reserve); pairs in adjacent cells of the main
     # grid were found by the stencil pass already
     if n_fast > 1:
@@ -672,7 +672,7 @@ def build_block(state, phys, t0, t1, counters):
         t_own = min(s_te[i], s_tr[i])
         if t_own < t1:
             hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
-    scal = np.array([t0, t1, d_max, r_cell, w0, w1, w2])
+    scal = np.array([t0, t1, d_max, r_cell, w0, w1, w2, r_max])
     ints = np.array([hn, ov_n, n_fast])
     return True, Block(p, reserve, fast, fast_list, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj,
                        nb_start, nb_list, ov_head, ov_next, ov_val, n_ov, ht, hd, scal, ints)
@@ -708,6 +708,7 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
     w0 = scal[4]
     w1 = scal[5]
     w2 = scal[6]
+    r_max = scal[7]
     hn = ints[0]
     ov_n = ints[1]
     n_fast = ints[2]
@@ -789,25 +790,15 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
             need = math.sqrt(off2) + _travel_bound(s_t0, s_v0, s_a, s_tau, i, t, w0, w1, w2, t1 - t, ballistic)
             if need > reserve[i]:
                 reserve[i] = 1.5 * need
-                if not fast[i]:
-                    fast[i] = True
-                    fast_list[n_fast] = i
-                    n_fast += 1
                 counters[C_REQUERIES] += 1
-                reach = d_max + reserve[i] + r_cell
+                # every partner, slow or fast, lies within d_max + reserve_i + the largest reserve of the block
+                r_max = max(r_max, reserve[i])
+                reach = d_max + reserve[i] + r_max
                 for c in range(3):
                     reach_cells[c] = int(math.ceil(reach * inv[c]))
                 m0 = n_pairs
                 pi, pj, n_pairs = _scan_far(s_d, p, reserve, fast, periods, ncell, cell_xyz, cell_start,
-                                            cell_items, i, reach_cells, False, pi, pj, n_pairs)
-                for f in range(n_fast):
-                    j = fast_list[f]
-                    if j != i and _is_candidate(s_d, p, reserve, periods, i, j):
-                        if n_pairs == pi.shape[0]:
-                            pi, pj = _grow_pairs(pi, pj, n_pairs)
-                        pi[n_pairs] = i
-                        pj[n_pairs] = j
-                        n_pairs += 1
+                                            cell_items, i, reach_cells, False, True, pi, pj, n_pairs)
                 for q2 in range(m0, n_pairs):
                     j = pj[q2]
                     if not _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
@@ -838,6 +829,7 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
             t_own = min(s_te[i], s_tr[i])
             if t_own < t1:
                 hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
+    scal[7] = r_max
     ints[0] = hn
     ints[1] = ov_n
     ints[2] = n_fast
