@@ -85,6 +85,7 @@ def section_collisions(cfg) -> SectionResult:
         ["blocks (candidate searches)", f"{counters['blocks']:,} ({counters['blocks'] / per_s:,.0f}/s)"],
         ["reserve re-searches", f"{counters['reserve_requeries']:,}"],
         ["root-finder failures", f"{counters['root_failures']}"],
+        ["pressed pairs sent apart (Params.contact_duration)", f"{counters['pressed_separations']:,}"],
         ["events per second (collisions + own events)", f"{events / per_s:,.0f}"],
     ]
     what = "a short window (--quick)" if cfg.quick else "y/M 171 plus the R11 lag window"
