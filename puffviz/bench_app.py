@@ -267,6 +267,9 @@ def measure(page, probe: PageProbe, seconds: float = 10.0, log=print, latency_re
            "play (click)": []}
     handle = page.locator(".puff-w-azimuth .noUi-handle").first
     for k in range(latency_repeats):
+        if probe.readout()["status"] != "running":      # the run reached its end: play starts it again
+            _click(page, "Play")
+            probe.wait_readout(lambda r: r["status"] == "running", timeout=60, after=probe.last_input())
         current = probe.readout()["azimuth"]
         handle.focus()
         key = "ArrowRight" if current < 150 else "ArrowLeft"
@@ -290,7 +293,8 @@ def measure(page, probe: PageProbe, seconds: float = 10.0, log=print, latency_re
         lat["play (click)"].append((r["at"] - probe.last_input()) / 1000.0)
         time.sleep(0.6)
     out["latency_s"] = {k: dict(median=float(np.median(v)), max=float(np.max(v)), n=len(v)) for k, v in lat.items()}
-    _click(page, "Pause")
+    if probe.readout()["status"] == "running":
+        _click(page, "Pause")
     return out
 
 
@@ -325,7 +329,8 @@ def section_app(cfg):
     if chromium_executable() is None:
         return SectionResult("app", "The app in a browser", "Chromium is not installed: not measured.",
                              data={"skipped": "no chromium"})
-    query = "particles=2000" if cfg.quick else ""
+    # quick: a small puff, slowed down so that it does not reach the end of its run while being measured
+    query = "particles=2000&speed=20" if cfg.quick else ""
     seconds = 4.0 if cfg.quick else 10.0
     repeats = 1 if cfg.quick else 3
     runs = []
