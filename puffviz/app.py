@@ -1,7 +1,7 @@
 """The Panel app: a live 3-D puff with linked plots of lateral dispersion, velocity variance and R11.
 
-    panel serve apps/puff.py                       # then open http://localhost:5006/puff
-    panel serve apps/puff.py --args ...            # (none needed; URL parameters below)
+    panel serve apps/puff.py --check-unused-sessions 1000 --unused-session-lifetime 1000
+                                  # then open http://localhost:5006/puff (the flags: a closed tab stops within ~2 s)
 
 In a notebook the same object displays inline::
 
@@ -128,12 +128,10 @@ class Frame:
 
 
 def _sl_reference():
-    """(points (t s since their origin, x2 m²), origin y/M or None, legend text) of the S&L hollow-glass data."""
+    """The S&L hollow-glass points (figures.ReferencePoints: t s since their time origin, x2 m², origin y/M), or
+    None when the data file is missing."""
     from .figures import load_sl_points
-    pts = load_sl_points()
-    if pts is None:
-        return None
-    return pts
+    return load_sl_points()
 
 
 REFERENCE_SPECIES = "hollow glass"
@@ -180,6 +178,7 @@ class PuffWorker:
         self._origin_curves = []
         self._shown_running = None   # the running state the last frame showed
         self._advanced_last = False  # the last loop advanced the run
+        self._building = False       # a run is being built
         self.thread = threading.Thread(target=self._loop, name="puffviz-worker", daemon=True)
         self.thread.start()
 
@@ -205,7 +204,8 @@ class PuffWorker:
     def set_running(self, on: bool) -> None:
         with self._lock:
             self._running = bool(on)
-            if on and self._finished and self._pending_run is None:
+            if on and (self._finished or self.puffs is None) and self._pending_run is None and not self._building:
+                # play after the end, or after a run that failed: start the last settings again
                 self._pending_run = getattr(self, "_last_run", None)
             self._history = []
         self._wake.set()
@@ -249,12 +249,16 @@ class PuffWorker:
                 self._wake.clear()
                 with self._lock:
                     run, self._pending_run = self._pending_run, None
+                    self._building = run is not None
                     view_cfg, view_dirty, self._view_dirty = self._view_cfg, self._view_dirty, False
                     steps, self._steps = self._steps, 0
                     running, speed = self._running, self._speed
                 draw = False
                 if run is not None:
-                    self._new_run(run)
+                    try:
+                        self._new_run(run)
+                    finally:
+                        self._building = False
                     if self.view is not None and self.puffs is not None:
                         try:
                             self._apply_view(view_cfg)
@@ -453,6 +457,19 @@ class PuffWorker:
 
 
 # ---------------------------------------------------------------------- plots
+def _in_notebook() -> bool:
+    """Running in a Jupyter kernel (its event loop runs periodic callbacks)."""
+    import sys
+    if "ipykernel" not in sys.modules:
+        return False
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    shell = get_ipython()
+    return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
+
+
 def _species_color(name: str, k: int) -> str:
     return SPECIES_COLORS.get(name.lower(), OTHER_COLORS[k % len(OTHER_COLORS)])
 
@@ -570,9 +587,6 @@ class _Plots:
         if sl_points is not None and sl_points.origin_y_over_m is None and self.reference is None:
             self.sl.data = {"t": (sl_points.t * MS).tolist(), "x2": (sl_points.x2 * CM2).tolist()}
             self.reference = 0.0
-
-    def row_count(self) -> int:
-        return self.n_rows
 
 
 # ---------------------------------------------------------------------- the app
@@ -844,7 +858,7 @@ class PuffApp(pn.viewable.Viewer):
     def _start_refreshing(self) -> None:
         if self._callback is not None or self._closed:
             return
-        if pn.state.curdoc is None:
+        if pn.state.curdoc is None and not _in_notebook():
             return      # plain Python (no server, no notebook): the caller refreshes by hand
         self._callback = pn.state.add_periodic_callback(self.refresh, period=PULL_PERIOD_MS)
         self._callback.log = False
