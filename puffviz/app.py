@@ -11,8 +11,8 @@ In a notebook the same object displays inline::
 
 What it shows: the puff in 3-D, drawn by :class:`puffviz.view.PuffView` (the scene shared with ``puffviz movie``):
 particles at their unwrapped positions in cm, coloured by their collision count (or speed, or species) with a colour
-bar, the stations y/M = 41, 73, 171 as squares, rulers in cm and a y/M gauge, the camera following the puff (orbit
-and zoom with the view controls). Below it, three Bokeh plots fed from ``Simulation.statistics()`` of the same state
+bar, the stations y/M = 41, 73, 171 as squares, rulers in cm and a y/M gauge, the camera following the puff (drag on
+the picture to orbit, the wheel zooms; or the view sliders). Below it, three Bokeh plots fed from ``Simulation.statistics()`` of the same state
 the picture shows: <X²>(t) (with the Snyder & Lumley hollow-glass points when that scene runs), <u_p²>(t), and
 R11(Δt) at each station, drawn as the puff passes it. Compare mode runs the scene twice with the same seed, without
 and with collisions, in two viewports and on the same plots (dashed: without, solid: with).
@@ -36,6 +36,7 @@ and the default is used instead.
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import math
 import threading
@@ -46,6 +47,7 @@ import weakref
 import numpy as np
 import panel as pn
 import param
+from panel.custom import JSComponent
 
 from .puffs import Puffs
 from .scenes import SceneError, list_scenes, load_scene
@@ -457,6 +459,53 @@ class PuffWorker:
 
 
 # ---------------------------------------------------------------------- plots
+class OrbitImage(JSComponent):
+    """The streamed 3-D picture; dragging on it orbits the camera and the mouse wheel zooms.
+
+    The browser adds up pointer movement and wheel steps and sends them at most every 50 ms as ``drag``
+    [dx px, dy px, n] and ``wheel`` [delta, n] (n counts the messages, so equal deltas still trigger).
+    """
+
+    src = param.String(default="", doc="the picture as a data: URL")
+    drag = param.List(default=[0.0, 0.0, 0], doc="pixels dragged since the last message, and a message count")
+    wheel = param.List(default=[0.0, 0], doc="wheel delta since the last message, and a message count")
+
+    _esm = """
+export function render({ model }) {
+  const img = document.createElement('img');
+  img.alt = '3-D view of the puff (drag to orbit, wheel to zoom)';
+  img.draggable = false;
+  img.style.cssText = 'width: 100%; height: auto; display: block; cursor: grab; touch-action: none;';
+  if (model.src) { img.src = model.src; }
+  model.on('src', () => { img.src = model.src; });
+  let last = null, dx = 0, dy = 0, dw = 0, n = 0, timer = null;
+  const flush = () => {
+    timer = null;
+    if (dx || dy) { n += 1; model.drag = [dx, dy, n]; dx = 0; dy = 0; }
+    if (dw) { n += 1; model.wheel = [dw, n]; dw = 0; }
+  };
+  const soon = () => { if (timer === null) { timer = setTimeout(flush, 50); } };
+  img.addEventListener('pointerdown', (e) => {
+    last = [e.clientX, e.clientY]; img.setPointerCapture(e.pointerId); img.style.cursor = 'grabbing';
+    e.preventDefault();
+  });
+  img.addEventListener('pointermove', (e) => {
+    if (last === null) { return; }
+    dx += e.clientX - last[0]; dy += e.clientY - last[1]; last = [e.clientX, e.clientY]; soon();
+  });
+  const up = () => { last = null; img.style.cursor = 'grab'; };
+  img.addEventListener('pointerup', up);
+  img.addEventListener('pointercancel', up);
+  img.addEventListener('wheel', (e) => { e.preventDefault(); dw += e.deltaY; soon(); }, { passive: false });
+  return img;
+}
+"""
+
+
+DRAG_DEGREES_PER_PIXEL = 0.4
+WHEEL_ZOOM_PER_UNIT = 0.0015     # zoom x exp(-delta x this): one wheel notch (100) is about 14 %
+
+
 def _in_notebook() -> bool:
     """Running in a Jupyter kernel (its event loop runs periodic callbacks)."""
     import sys
@@ -774,6 +823,18 @@ class PuffApp(pn.viewable.Viewer):
     def _view_changed(self, *events) -> None:
         self.worker.set_view(self.view_config())
 
+    def _dragged(self, event) -> None:
+        """Drag on the picture: right/left orbits around the vertical, up/down changes the elevation."""
+        dx, dy = float(event.new[0]), float(event.new[1])
+        az = (self.azimuth - DRAG_DEGREES_PER_PIXEL * dx + 180.0) % 360.0 - 180.0
+        lo, hi = self.param.elevation.bounds
+        el = min(hi, max(lo, self.elevation + DRAG_DEGREES_PER_PIXEL * dy))
+        self.param.update(azimuth=round(az, 1), elevation=round(el, 1))
+
+    def _wheeled(self, event) -> None:
+        lo, hi = self.param.zoom.bounds
+        self.zoom = round(min(hi, max(lo, self.zoom * math.exp(-WHEEL_ZOOM_PER_UNIT * float(event.new[0])))), 3)
+
     def _speed_changed(self, *events) -> None:
         self.worker.set_speed(self.speed / MS)
 
@@ -838,8 +899,10 @@ class PuffApp(pn.viewable.Viewer):
             pn.pane.Markdown("#### View", margin=(0, 5)),
             w["color_by"], w["azimuth"], w["elevation"], w["zoom"], w["follow"],
             sizing_mode="stretch_width", name="controls")
-        self.image = pn.pane.JPG(None, sizing_mode="stretch_width", max_width=VIEW_SIZE[0] * 2,
-                                 name="view3d", margin=(0, 5), css_classes=["puff-view3d"])
+        self.image = OrbitImage(sizing_mode="stretch_width", max_width=VIEW_SIZE[0] * 2, name="view3d",
+                                margin=(0, 5), css_classes=["puff-view3d"])
+        self.image.param.watch(self._dragged, ["drag"])
+        self.image.param.watch(self._wheeled, ["wheel"])
         self.plot_row = pn.Row(sizing_mode="stretch_width", name="plots")
         self.main = pn.Column(self.alert, pn.Row(self.image, sizing_mode="stretch_width"),
                               self.readout, self.plot_row, sizing_mode="stretch_width", name="main")
@@ -899,7 +962,7 @@ class PuffApp(pn.viewable.Viewer):
             if frame.run_id != self._shown_run:
                 self._new_plots(frame)
             self._plots.update(frame, self._sl_points)
-            self.image.object = frame.jpeg
+            self.image.src = "data:image/jpeg;base64," + base64.b64encode(frame.jpeg).decode("ascii")
             self._frames_shown.append(now)
             while self._frames_shown and now - self._frames_shown[0] > RATE_WINDOW:
                 self._frames_shown.pop(0)

@@ -19,6 +19,7 @@ import pytest
 pytest.importorskip("panel")
 pytest.importorskip("playwright")
 
+from puffviz.app import live_apps  # noqa: E402
 from puffviz.bench_app import APP_FILE, PageProbe, chromium_executable, free_port, launch_chromium  # noqa: E402
 
 pytestmark = pytest.mark.skipif(chromium_executable() is None, reason="Chromium is not installed "
@@ -66,7 +67,6 @@ def open_page(browser, url, errors=None):
 
 
 def sessions_with(particles):
-    from puffviz.app import live_apps
     return [a for a in live_apps() if a.particles == particles]
 
 
@@ -98,6 +98,19 @@ def test_play_changes_the_view_and_the_plots(server, browser, tmp_path):
     paused = probe.wait_readout(lambda r: r["status"] == "paused", timeout=10, after=probe.last_input())
     time.sleep(0.6)
     assert probe.readout()["t"] == paused["t"], "time moved on while paused"
+    # dragging on the picture orbits the camera (0.4° per pixel), the wheel zooms in; the readout shows the camera
+    # the next frame was drawn with
+    box = page.locator(".puff-view3d img").first.bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + 50, y, steps=5)
+    page.mouse.up()
+    r = probe.wait_readout(lambda r: abs(r["azimuth"] - 15.0) < 1e-6, timeout=10, after=probe.last_input())
+    assert r["t"] == paused["t"], "orbiting changed the run"
+    page.mouse.wheel(0, -200)
+    (app,) = [a for a in live_apps() if a.particles == 600]
+    wait_for(lambda: app.zoom > 1.2 and app.frame.view.zoom == app.zoom, 10, "the wheel to zoom in")
     # the page's screenshot shows the picture and three plots with axes (canvas elements) and no script errors
     assert page.locator(".bk-Canvas, canvas").count() >= 3
     assert not errors, errors
