@@ -41,6 +41,17 @@ TARGET_LATENCY_S = 0.5
 TARGET_PLOT_LAG_S = 1.0
 
 
+def warm_engine() -> None:
+    """Compile (or load from numba's cache) every kernel a run uses (advance with and without collisions, snapshot,
+    statistics), so that a server started afterwards finds the cache warm."""
+    from .scenes import load_scene
+    for collisions in (True, False):
+        sim = load_scene("classroom-puff").with_changes(particles=200, collisions=collisions).build()
+        sim.advance(0.003)
+        sim.snapshot()
+        sim.statistics()
+
+
 def chromium_executable() -> str | None:
     """Debian's Chromium (``playwright install`` is not needed), or None."""
     for name in ("chromium", "chromium-browser"):
@@ -301,9 +312,7 @@ def measure(page, probe: PageProbe, seconds: float = 10.0, log=print, latency_re
 def measure_app(seconds: float = 10.0, log=print, query: str = "", latency_repeats: int = 3,
                 env: dict | None = None) -> dict:
     """Serve the app, open it, time the first frame, then :func:`measure` it while running."""
-    from .scenes import load_scene
-    # a warm numba cache: the kernels of a run with collisions are compiled (or loaded) once before the server starts
-    load_scene("classroom-puff").with_changes(particles=200).build().advance(0.002)
+    warm_engine()       # the first frame is timed with a warm numba cache
     result = {}
     with ServedApp(env=env) as server, launch_chromium() as browser:
         page = browser.new_page(viewport={"width": 1600, "height": 1100})

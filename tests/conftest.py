@@ -91,10 +91,6 @@ def single_numba_thread():
 def warm_engine():
     """Compile (or load from numba's cache) the kernels of short runs with and without collisions once, in the test
     process, so that tests with a time limit on their first frame (the app's) do not time the compiler."""
-    from puffviz.scenes import load_scene
+    from puffviz.bench_app import warm_engine as warm
 
-    for collisions in (True, False):
-        sim = load_scene("classroom-puff").with_changes(particles=200, collisions=collisions).build()
-        sim.advance(0.003)
-        sim.snapshot()
-        sim.statistics()
+    warm()
