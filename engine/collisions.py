@@ -71,7 +71,7 @@ class Block(NamedTuple):
     n_ov: np.ndarray         # (N,) int64
     ht: np.ndarray           # event heap: times
     hd: np.ndarray           # event heap: kind, a, b, stamp a, stamp b
-    scal: np.ndarray         # t0, t1, d_max, r_cell, frame velocity (3)
+    scal: np.ndarray         # t0, t1, d_max, r_cell, frame velocity (3), largest reserve so far
     ints: np.ndarray         # heap size, overflow size, number of fast particles
 
 
@@ -221,7 +221,7 @@ def _scan_far(diameter, p, reserve, fast, periods, ncell, cell_xyz, cell_start, 
               with_fast, pi, pj, n_pairs):
     """Slow candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
 
-    Fast partners (reserve above the cell's) are not looked for here but in the short list of fast particles.
+    with_fast: also fast partners (reserve above the cell's); without, they are left to the grid of the fast ones.
     skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
     """
     cx0 = cell_xyz[i, 0]
@@ -339,11 +339,13 @@ def pair_grid(p, extent, cell, periods):
 
     p (N, 3) m; extent (N,) m; cell: the smallest cell width, at least 2 max(extent) for the pairs that matter
     (pairs of larger extents than cell/2 are only found if within adjacent cells); periods (3,) m, 0 = open.
-    A periodic dimension with fewer than 3 cells is one cell; the grid holds at most 8N + 64 cells (wider cells
+    A periodic dimension with fewer than 4 cells is one cell; the grid holds at most 8N + 64 cells (wider cells
     otherwise). Returns (pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items).
     """
     n = p.shape[0]
-    # the grid: cells at least d_max + 2 r_cell wide; a periodic dimension with fewer than 3 cells is one cell
+    # a periodic dimension with fewer than 4 cells is one cell: with 3, cells 0 and 2 are neighbours only across the
+    # boundary, and a pair of cut above L/3 there may be nearest through the other side (pairs are measured by shifted
+    # images below, exact for 4 or more cells)
     lo = np.empty(3)
     hi = np.empty(3)
     for c in range(3):
@@ -355,7 +357,7 @@ def pair_grid(p, extent, cell, periods):
         for c in range(3):
             if periods[c] > 0.0:
                 ncell[c] = int(periods[c] / cell)
-                if ncell[c] < 3:
+                if ncell[c] < 4:
                     ncell[c] = 1
                 inv[c] = ncell[c] / periods[c]
             else:
@@ -588,7 +590,7 @@ def build_block(state, phys, t0, t1, counters):
         extent[i] = 0.5 * state.diameter[i] + reserve[i]
     pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items = pair_grid(
         p, extent, d_max + 2.0 * r_cell, np.array(periods))
-    # fast particles: slow partners further than one cell away from the grid, fast partners from the fast list
+    # fast particles: slow partners further than one cell away from the main grid, fast partners from their own grid
     reach_cells = np.empty(3, np.int64)
     fast_list = np.empty(n, np.int64)
     n_fast = 0

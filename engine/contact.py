@@ -250,11 +250,13 @@ def resolve(state, i, j, t, phys):
 @nb.njit(cache=True)
 def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_period):
     """After the impulse of pair (i, j) (both based at the contact time, drag set): where the pair's own accelerations
-    press it together, raise its normal separation speed to A t_c / 2, A the relative normal acceleration towards
-    each other, so that it stays apart for about t_c (Params.contact_duration). Returns True where it acted.
+    press it together, raise its normal separation speed to A t_c / 2, so that it stays apart for about t_c
+    (Params.contact_duration). Returns True where it acted.
 
-    The extra impulse lies along the line of centres and is equal and opposite: momentum and angular momentum are
-    unchanged; the kinetic energy rises by at most m* (A t_c)² / 8.
+    A is the relative normal acceleration towards each other that the pair would have without its relative normal
+    velocity (both at their centre-of-mass normal velocity): the drag that merely slows a separating pair is not a
+    force pressing it together. The extra impulse lies along the line of centres and is equal and opposite:
+    momentum and angular momentum are unchanged; the kinetic energy rises by at most m* (A t_c)² / 8.
     """
     if not t_c > 0.0:
         return False
@@ -265,24 +267,27 @@ def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_perio
         d[c] = dc
         norm2 += dc * dc
     norm = math.sqrt(norm2)
+    mi = state.mass[i]
+    mj = state.mass[j]
+    mstar = mi * mj / (mi + mj)
     approach = 0.0      # (v_i - v_j) . n: > 0 approaching
-    press = 0.0         # (dv_i/dt - dv_j/dt) . n: > 0 pressed together
+    for c in range(3):
+        approach += (state.v0[i, c] - state.v0[j, c]) * d[c] / norm
+    press = 0.0         # (dv_i/dt - dv_j/dt) . n at zero relative normal velocity: > 0 pressed together
     for c in range(3):
         n = d[c] / norm
-        approach += (state.v0[i, c] - state.v0[j, c]) * n
         if ballistic:
             press += (state.a[i, c] - state.a[j, c]) * n
         else:
-            press += ((state.a[i, c] - state.v0[i, c]) / state.tau[i] - (state.a[j, c] - state.v0[j, c]) / state.tau[j]) * n
+            vi = state.v0[i, c] - mstar / mi * approach * n
+            vj = state.v0[j, c] + mstar / mj * approach * n
+            press += ((state.a[i, c] - vi) / state.tau[i] - (state.a[j, c] - vj) / state.tau[j]) * n
     if not press > 0.0:
         return False
     wanted = 0.5 * press * t_c
     extra = wanted + approach    # the separation speed is -approach
     if not extra > 0.0:
         return False
-    mi = state.mass[i]
-    mj = state.mass[j]
-    mstar = mi * mj / (mi + mj)
     for c in range(3):
         n = d[c] / norm
         state.v0[i, c] -= mstar / mi * extra * n

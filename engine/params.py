@@ -54,7 +54,7 @@ class Params:
         inelastic_threshold: m/s. A collision whose normal approach speed is below this is made elastic, so that
             pairs pressed together with e < 1 cannot collide endlessly in finite time. Irrelevant for e = 1.
         contact_duration: s. A pair that its drag and gravity press together (relative normal acceleration A > 0
-            towards each other at contact) leaves a collision with a normal separation speed of at least A t_c / 2,
+            towards each other at contact, taken at zero relative normal velocity) leaves a collision with a normal separation speed of at least A t_c / 2,
             so that it stays apart for about t_c before it touches again: a lasting contact becomes collisions at
             most every t_c instead of ever more frequent ones (hard spheres pressed together collide without end).
             Costs energy ~ m* (A t_c)² / 8 per such collision; never acts when nothing presses (A <= 0, e.g. no

@@ -215,22 +215,25 @@ class BruteForce:
         self.log.append((t, min(i, j), max(i, j)))
         return True
 
-    def _acceleration(self, i):
-        """dv/dt of particle i at its base: (a - v) / tau with drag, the constant acceleration without."""
-        return self.acc[i].copy() if self.ballistic else (self.acc[i] - self.v0[i]) / self.tau[i]
-
     def _separate_if_pressed(self, i, j, nvec):
-        """Params.contact_duration: a pair that its accelerations press together (relative normal acceleration A
-        towards each other) leaves with a normal separation speed of at least A t_c / 2."""
+        """Params.contact_duration: a pair that its accelerations press together leaves with a normal separation speed
+        of at least A t_c / 2, A the relative normal acceleration towards each other at zero relative normal velocity
+        (both particles moved to their centre-of-mass normal velocity before the drag is evaluated)."""
         if not self.contact_duration > 0.0:
             return
-        press = float((self._acceleration(i) - self._acceleration(j)) @ nvec)
-        separation = float((self.v0[j] - self.v0[i]) @ nvec)
+        mi, mj = self.mass[i], self.mass[j]
+        mstar = mi * mj / (mi + mj)
+        approach = float((self.v0[i] - self.v0[j]) @ nvec)
+        if self.ballistic:
+            press = float((self.acc[i] - self.acc[j]) @ nvec)
+        else:
+            vi = self.v0[i] - mstar / mi * approach * nvec
+            vj = self.v0[j] + mstar / mj * approach * nvec
+            press = float(((self.acc[i] - vi) / self.tau[i] - (self.acc[j] - vj) / self.tau[j]) @ nvec)
         wanted = 0.5 * press * self.contact_duration
-        if press > 0.0 and separation < wanted:
-            mstar = self.mass[i] * self.mass[j] / (self.mass[i] + self.mass[j])
-            self.v0[i] -= mstar / self.mass[i] * (wanted - separation) * nvec
-            self.v0[j] += mstar / self.mass[j] * (wanted - separation) * nvec
+        if press > 0.0 and -approach < wanted:
+            self.v0[i] -= mstar / mi * (wanted + approach) * nvec
+            self.v0[j] += mstar / mj * (wanted + approach) * nvec
             self._set_drag(i)
             self._set_drag(j)
             self.pressed += 1

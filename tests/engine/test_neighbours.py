@@ -52,3 +52,32 @@ def test_pair_grid_finds_exactly_the_close_pairs(seed):
         want = all_pairs(p, extent, periods)
         assert got == want, (f"trial {trial}: n = {n}, periods {periods.tolist()}, cells {ncell.tolist()}: "
                              f"{len(got - want)} extra, {len(want - got)} missed")
+
+
+def test_pair_grid_finds_wide_pairs_in_adjacent_cells():
+    """Cuts up to 0.45 of the period but cells as small as 0.2 of it: pair_grid's contract for pairs wider than a cell
+    is that those in the same or adjacent cells (minimum image) are found; the engine relies on it for the fast
+    particles. Reference: all close pairs from numpy, kept where the cells it reports (cell_xyz) are adjacent. Periods
+    of 3, 4 and 5 cells exercise the case where every cell is a neighbour of every other across the boundary."""
+    rng = np.random.default_rng(11)
+    for trial in range(200):
+        n = int(rng.integers(2, 60))
+        period = 1.0
+        periods = np.array([period if rng.random() < 0.7 else 0.0, period if rng.random() < 0.5 else 0.0,
+                            period if rng.random() < 0.7 else 0.0])
+        p = rng.uniform(0, 1, (n, 3)) * period
+        cell = period / rng.choice([3.0, 4.0, 5.0, 3.5])
+        extent = rng.uniform(0.0, 0.225, n) * period
+        out = pair_grid(p, extent, cell, periods)
+        ncell, cell_xyz = out[3], out[6]
+        near = np.ones((n, n), bool)
+        for c in range(3):
+            dd = np.abs(cell_xyz[:, c][:, None] - cell_xyz[:, c][None, :])
+            if periods[c] > 0:
+                dd = np.minimum(dd, ncell[c] - dd)
+            near &= dd <= 1
+        want = {(i, j) for i, j in all_pairs(p, extent, periods) if near[i, j]}
+        got = grid_pairs(p, extent, cell, periods)
+        assert want <= got, (f"trial {trial}: periods {periods.tolist()}, cells {ncell.tolist()}: missed "
+                             f"{sorted(want - got)[:5]}")
+        assert got <= all_pairs(p, extent, periods), f"trial {trial}: reported pairs farther than their cut"

@@ -527,3 +527,25 @@ def test_pressed_pair_touches_again_after_the_contact_duration():
     gaps = np.diff(log["time"])[1:]
     assert len(log) >= 45, f"{len(log)} collisions in 1 ms"
     assert np.all(np.abs(gaps / t_c - 1.0) < 0.01), f"intervals / t_c: {np.round(gaps / t_c, 4).tolist()}"
+
+
+def test_contact_duration_does_not_act_on_a_pair_that_drag_only_slows():
+    """Two 1 um spheres (tau = 3 us, below contact_duration / 2) meet head-on at +-1 m/s in still fluid, Stokes drag,
+    no gravity: after the elastic impulse the drag only slows their separation, nothing presses them together, so the
+    default contact_duration must not change the collision. Reference: the same run with contact_duration = 0
+    (pure hard spheres); the velocities after the collision must be identical to the last bit."""
+    d = 1e-6
+    x = [[0.0, 0.5, 0.0], [2.0e-6, 0.5, 0.0]]
+    v = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]
+    runs = []
+    for t_c in (1e-5, 0.0):
+        params = Params(drag="stokes", turbulence=False, gravity=0.0, mean_flow=0.0, collisions=True,
+                        record_collisions=True, stations=(), lag_window=0.0, sample_interval=1e-3,
+                        tangential_restitution=-1.0, contact_duration=t_c)
+        sim = Simulation.from_arrays(params, np.array(x), np.array(v), np.full(2, d), np.full(2, 1000.0))
+        sim.advance(2e-6)     # contact after 0.56 us (the gap of 1 um closes as 2 tau (1 - exp(-t/tau)))
+        runs.append((sim.collision_log(), sim.snapshot().velocity, sim._collider.counter_dict()))
+    (log_on, vel_on, counters), (log_off, vel_off, _) = runs
+    assert len(log_off) == 1 and len(log_on) == 1
+    assert counters["pressed_separations"] == 0
+    assert np.array_equal(vel_on, vel_off), f"{vel_on.tolist()} against {vel_off.tolist()}"
