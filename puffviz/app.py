@@ -283,6 +283,7 @@ class PuffWorker:
                         self._advanced_last = draw = True
                     except Exception as err:  # noqa: BLE001 - any failure of a step goes to the page
                         self._fail("the simulation step failed", err)
+                        continue        # the error is the latest frame: no picture of the failed state after it
                 if draw and self.view is not None and self.puffs is not None:
                     try:
                         self._publish(view_cfg)

@@ -11,9 +11,7 @@ Screenshots go to the test's tmp folder (and are kept there to look at).
 """
 
 import time
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 pytest.importorskip("panel")
