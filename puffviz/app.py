@@ -590,6 +590,7 @@ class _Plots:
         for fig in (self.fig_x2, self.fig_up2, self.fig_r11):
             fig.title.text_font_size = "11pt"
             fig.min_border_left = 50
+            fig.yaxis.formatter.power_limit_low = -6       # 0.0035, not 3.500e-3, early in a run
             if not fig.legend:
                 continue
             fig.legend.location = "top_left"
