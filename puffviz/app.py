@@ -315,6 +315,9 @@ class PuffWorker:
                       statistics=[], origin_curves=[], events_per_s=None, collisions_per_s=0.0, sim_speed=0.0,
                       running=False, finished=self._finished, view=self._view_cfg, error=self._error,
                       made_at=time.perf_counter())
+        # the page already shows "paused" with the error: no redraw for it, which would replace the error frame
+        # before the page has taken it
+        self._shown_running = False
         with self._lock:
             self._latest = frame
 
