@@ -666,9 +666,8 @@ class PuffApp(pn.viewable.Viewer):
     particles = param.Integer(default=12800, bounds=(1, MAX_PARTICLES), doc="particles per puff")
     collisions = param.Boolean(default=True, doc="exact hard-sphere collisions")
     compare = param.Boolean(default=False, doc="run without and with collisions side by side (same seed)")
-    restitution = param.Number(default=1.0, bounds=(0.3, 1.0), step=0.01,
-                               doc="e, normal restitution (1: elastic). Below 0.3 dense puffs can press pairs into "
-                                   "endless collisions")
+    restitution = param.Number(default=1.0, bounds=(0.0, 1.0), step=0.01,
+                               doc="e, normal restitution (1: elastic, 0: perfectly inelastic)")
     tangential_restitution = param.Number(default=1.0, bounds=(-1.0, 1.0), step=0.05,
                                           doc="β, tangential restitution (+1 rough, -1 smooth, 0 sticking)")
     seed = param.Integer(default=0, bounds=(0, 2 ** 31 - 1), doc="random seed")
