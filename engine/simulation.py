@@ -104,7 +104,6 @@ class Simulation:
             uref=np.zeros((n_st, n, 2)), r11=np.zeros((n_st, n_lag, n_species)),
         )
         self._collider = None
-        self.counters = {"collisions": 0, "eddy_changes": 0}
         bad = start_particles(state, self._phys)
         if bad >= 0:
             raise ValueError(self._undefined_turbulence(bad))
@@ -161,6 +160,16 @@ class Simulation:
     @property
     def n_particles(self) -> int:
         return len(self._state.t0)
+
+    @property
+    def counters(self) -> dict:
+        """Events so far: "eddies" (eddies met, each particle's first at t = 0 included) and "collisions" (binary);
+        with collisions on, also the collision engine's diagnostics (own events, predictions, candidate pairs, blocks,
+        reserve re-searches, undecided searches, pressed-pair separations)."""
+        out = {"eddies": int(self._state.eddy_count.sum()), "collisions": 0}
+        if self._collider is not None:
+            out.update(self._collider.counter_dict())
+        return out
 
     def advance(self, t_end: float) -> "Simulation":
         """Advance to the absolute time ``t_end`` (s), sampling statistics on the way. Returns self."""
