@@ -41,7 +41,7 @@ import numpy as np
 
 from . import movie
 
-TARGET_WARM_S = 0.3  # issue 2: warm copper run without collisions, on the project's 2-core machine
+TARGET_WARM_S = 0.3  # the speed target: warm copper run without collisions, on the project's 2-core machine
 SNYDER_LUMLEY = ("hollow-glass", "corn-pollen", "glass", "copper")
 
 
@@ -273,7 +273,7 @@ def section_copper(cfg: Config) -> SectionResult:
     md.append(_table(["quantity", "value"], [
         ["warm run (build + advance, in-process, after a first run)", f"{_fmt_t(d['total'])} s, n = {repeats}"],
         ["  of which advance", f"{_fmt_t(d['advance'])} s"],
-        ["target (issue 2)", f"≤ {TARGET_WARM_S} s: **{verdict}** it by ×{d['total']['median'] / TARGET_WARM_S:.2f}"],
+        ["target", f"≤ {TARGET_WARM_S} s: **{verdict}** it by ×{d['total']['median'] / TARGET_WARM_S:.2f}"],
         ["cold start, empty numba cache: build + advance", f"{_fmt_t(cold_s['build_s'])} + "
                                                            f"{_fmt_t(cold_s['advance_s'])} s, n = {cold_repeats}"],
         ["cold start, empty numba cache: whole process", f"{_fmt_t(cold_s['process_s'])} s"],

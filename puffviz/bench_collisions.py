@@ -19,7 +19,7 @@ import numpy as np
 
 from .bench import SectionResult, _fmt_t, _stats, _subprocess_run, _table
 
-TARGET_COLLISIONS_WARM_S = 3.0  # issue 3: warm copper run with collisions, 2-core machine
+TARGET_COLLISIONS_WARM_S = 3.0  # the speed target: warm copper run with collisions, 2-core machine
 
 
 def _run(scene, t_end=None):

@@ -1,4 +1,4 @@
-"""The four Snyder & Lumley scenes and scene-file validation (DESIGN.md section 2, issue 2 item 3).
+"""The four Snyder & Lumley scenes and scene-file validation (DESIGN.md section 2).
 
 References: the release rules of DESIGN.md section 2 (lattice 20 x 32 x 20, gap one diameter so centre spacing
 2d, centre at y/M = 20, initial velocity = mean flow - terminal velocity, lateral period from the volume fraction
