@@ -33,6 +33,8 @@ from .motion import move_to, set_drag
 # particles whose reserve exceeds FAST_RESERVE x the mean are "fast": the grid's cells are sized for the others, and
 # the fast ones find their partners further out (and among themselves, on a grid of their own)
 FAST_RESERVE = 2.0
+# chunks of the pair sweep (run in parallel; a fixed number, so the pairs come in the same order on any thread count)
+SWEEP_CHUNKS = 16
 
 # counters
 (C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
@@ -47,6 +49,7 @@ COUNTER_NAMES = ("collisions", "own_events", "predictions", "root_iterations", "
 KIND_COLLISION = 0
 KIND_OWN = 1
 KIND_RECHECK = 2   # a contact search that stopped undecided: resume it at its time
+EXCLUDED = -2      # iterations of a candidate pair ruled out without a contact search
 
 
 class Block(NamedTuple):
@@ -334,6 +337,125 @@ def _predict_into(t0, x0, v0, a, tau, diameter, stamp, ballistic, lat, vert, i, 
 
 
 @nb.njit(cache=True)
+def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods, out_i, out_j, off, cap):
+    """Pairs of pair_grid's half-stencil sweep for the particles in (x, y) rows r0..r1-1 (row = cx n_y + cy), written
+    to out_i/out_j[off:off + cap]; returns their number (which may exceed cap: then only cap were written)."""
+    n0 = ncell[0]
+    n1 = ncell[1]
+    n2 = ncell[2]
+    m = 0
+    for row0 in range(r0, r1):
+        cx0 = row0 // n1
+        cy0 = row0 % n1
+        for cz0 in range(n2):
+            k = (cx0 * n1 + cy0) * n2 + cz0
+            a0 = cell_start[k]
+            a1 = cell_start[k + 1]
+            if a0 == a1:
+                continue
+            for row in range(5):
+                if row < 3:
+                    cx = cx0 + 1
+                    cy = cy0 + row - 1
+                elif row == 3:
+                    cx = cx0
+                    cy = cy0 + 1
+                else:
+                    cx = cx0
+                    cy = cy0
+                sx = 0.0
+                sy = 0.0
+                if row < 3 and one[0] or (row < 4 and row != 1 and one[1]):
+                    continue   # that neighbour is the cell itself (a periodic dimension of one cell)
+                if cx >= n0:
+                    if not per[0]:
+                        continue
+                    cx -= n0
+                    sx = periods[0]
+                if cy < 0 or cy >= n1:
+                    if not per[1]:
+                        continue
+                    sy = -periods[1] if cy < 0 else periods[1]
+                    cy = cy + n1 if cy < 0 else cy - n1
+                base = (cx * n1 + cy) * n2
+                # the row's z range in up to three pieces: below the wrap, the main part, above the wrap
+                z_lo = cz0 - 1 if row < 4 else cz0
+                z_hi = cz0 + 1
+                if one[2]:
+                    z_lo = 0
+                    z_hi = 0
+                elif not per[2]:
+                    z_lo = max(z_lo, 0)
+                    z_hi = min(z_hi, n2 - 1)
+                for piece in range(3):
+                    sz = 0.0
+                    if piece == 0:
+                        if z_lo >= 0:
+                            continue
+                        b0 = cell_start[base + n2 - 1]
+                        b1 = cell_start[base + n2]
+                        sz = -periods[2]
+                    elif piece == 1:
+                        m0 = max(z_lo, 0)
+                        m1 = min(z_hi, n2 - 1)
+                        if m1 < m0:
+                            continue
+                        b0 = cell_start[base + m0]
+                        b1 = cell_start[base + m1 + 1]
+                    else:
+                        if z_hi < n2:
+                            continue
+                        b0 = cell_start[base]
+                        b1 = cell_start[base + 1]
+                        sz = periods[2]
+                    if b0 == b1:
+                        continue
+                    for qa in range(a0, a1):
+                        xa = sp[qa, 0] - sx
+                        ya = sp[qa, 1] - sy
+                        za = sp[qa, 2] - sz
+                        ra = sr[qa]
+                        start = b0
+                        if row == 4 and piece == 1:
+                            start = qa + 1   # own cell: the particles after qa; then the next cell
+                        for qb in range(start, b1):
+                            cut = ra + sr[qb]
+                            dy = sp[qb, 1] - ya
+                            if one[1]:
+                                dy -= periods[1] * math.floor(dy / periods[1] + 0.5)
+                            if dy > cut or dy < -cut:
+                                continue
+                            dx = sp[qb, 0] - xa
+                            if one[0]:
+                                dx -= periods[0] * math.floor(dx / periods[0] + 0.5)
+                            dz = sp[qb, 2] - za
+                            if one[2]:
+                                dz -= periods[2] * math.floor(dz / periods[2] + 0.5)
+                            if dx * dx + dy * dy + dz * dz <= cut * cut:
+                                if m < cap:
+                                    out_i[off + m] = cell_items[qa]
+                                    out_j[off + m] = cell_items[qb]
+                                m += 1
+    return m
+
+@nb.njit(parallel=True, cache=True)
+def _sweep_chunks(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap):
+    """The sweep of each chunk of rows into its own part (of capacity cap[c]) of one buffer, chunks in parallel.
+    Returns (out_i, out_j, counts); a count above its capacity means that chunk must be swept again with more room."""
+    n_chunks = row_lo.shape[0] - 1
+    off = np.zeros(n_chunks + 1, np.int64)
+    for c in range(n_chunks):
+        off[c + 1] = off[c] + cap[c]
+    out_i = np.empty(off[n_chunks], np.int64)
+    out_j = np.empty(off[n_chunks], np.int64)
+    counts = np.zeros(n_chunks, np.int64)
+    for c in nb.prange(n_chunks):
+        counts[c] = _sweep_rows(row_lo[c], row_lo[c + 1], sp, sr, cell_start, cell_items, ncell, per, one, periods,
+                                out_i, out_j, off[c], cap[c])
+    return out_i, out_j, counts
+
+
+@nb.njit(cache=True)
 def pair_grid(p, extent, cell, periods):
     """All pairs (i, j) with |p_j - p_i| <= extent_i + extent_j (minimum image), found with a cell grid.
 
@@ -393,9 +515,6 @@ def pair_grid(p, extent, cell, periods):
                 x -= periods[c] * math.floor(x / periods[c])
             sp[q, c] = x
         sr[q] = extent[i]
-    pi = np.empty(2 * n + 1024, np.int64)
-    pj = np.empty(2 * n + 1024, np.int64)
-    n_pairs = 0
     n0 = ncell[0]
     n1 = ncell[1]
     n2 = ncell[2]
@@ -406,102 +525,68 @@ def pair_grid(p, extent, cell, periods):
     for c in range(3):
         per[c] = periods[c] > 0.0
         one[c] = per[c] and ncell[c] == 1
-    # the half stencil as rows along z, whose cells are contiguous in the sorted order: for the particle at qa in
-    # cell (cx, cy, cz), the rows (cx+1, cy-1..cy+1) and (cx, cy+1), each over cz-1..cz+1, and the rest of its own
-    # row: cz after qa, and cz+1
-    for cx0 in range(n0):
-        for cy0 in range(n1):
-            for cz0 in range(n2):
-                k = (cx0 * n1 + cy0) * n2 + cz0
-                a0 = cell_start[k]
-                a1 = cell_start[k + 1]
-                if a0 == a1:
-                    continue
-                for row in range(5):
-                    if row < 3:
-                        cx = cx0 + 1
-                        cy = cy0 + row - 1
-                    elif row == 3:
-                        cx = cx0
-                        cy = cy0 + 1
-                    else:
-                        cx = cx0
-                        cy = cy0
-                    sx = 0.0
-                    sy = 0.0
-                    if row < 3 and one[0] or (row < 4 and row != 1 and one[1]):
-                        continue   # that neighbour is the cell itself (a periodic dimension of one cell)
-                    if cx >= n0:
-                        if not per[0]:
-                            continue
-                        cx -= n0
-                        sx = periods[0]
-                    if cy < 0 or cy >= n1:
-                        if not per[1]:
-                            continue
-                        sy = -periods[1] if cy < 0 else periods[1]
-                        cy = cy + n1 if cy < 0 else cy - n1
-                    base = (cx * n1 + cy) * n2
-                    # the row's z range in up to three pieces: below the wrap, the main part, above the wrap
-                    z_lo = cz0 - 1 if row < 4 else cz0
-                    z_hi = cz0 + 1
-                    if one[2]:
-                        z_lo = 0
-                        z_hi = 0
-                    elif not per[2]:
-                        z_lo = max(z_lo, 0)
-                        z_hi = min(z_hi, n2 - 1)
-                    for piece in range(3):
-                        sz = 0.0
-                        if piece == 0:
-                            if z_lo >= 0:
-                                continue
-                            b0 = cell_start[base + n2 - 1]
-                            b1 = cell_start[base + n2]
-                            sz = -periods[2]
-                        elif piece == 1:
-                            m0 = max(z_lo, 0)
-                            m1 = min(z_hi, n2 - 1)
-                            if m1 < m0:
-                                continue
-                            b0 = cell_start[base + m0]
-                            b1 = cell_start[base + m1 + 1]
-                        else:
-                            if z_hi < n2:
-                                continue
-                            b0 = cell_start[base]
-                            b1 = cell_start[base + 1]
-                            sz = periods[2]
-                        if b0 == b1:
-                            continue
-                        for qa in range(a0, a1):
-                            xa = sp[qa, 0] - sx
-                            ya = sp[qa, 1] - sy
-                            za = sp[qa, 2] - sz
-                            ra = sr[qa]
-                            start = b0
-                            if row == 4 and piece == 1:
-                                start = qa + 1   # own cell: the particles after qa; then the next cell
-                            for qb in range(start, b1):
-                                cut = ra + sr[qb]
-                                dy = sp[qb, 1] - ya
-                                if one[1]:
-                                    dy -= periods[1] * math.floor(dy / periods[1] + 0.5)
-                                if dy > cut or dy < -cut:
-                                    continue
-                                dx = sp[qb, 0] - xa
-                                if one[0]:
-                                    dx -= periods[0] * math.floor(dx / periods[0] + 0.5)
-                                dz = sp[qb, 2] - za
-                                if one[2]:
-                                    dz -= periods[2] * math.floor(dz / periods[2] + 0.5)
-                                if dx * dx + dy * dy + dz * dz <= cut * cut:
-                                    if n_pairs == pi.shape[0]:
-                                        pi, pj = _grow_pairs(pi, pj, n_pairs)
-                                    pi[n_pairs] = cell_items[qa]
-                                    pj[n_pairs] = cell_items[qb]
-                                    n_pairs += 1
+    # the sweep in chunks of (x, y) rows holding about equal numbers of particles, each chunk into its own part of
+    # one buffer (in parallel); the chunks in row order give the pairs in the same order for any number of threads
+    n_rows = n0 * n1
+    n_chunks = SWEEP_CHUNKS if n >= 4 * SWEEP_CHUNKS else 1
+    row_lo = np.empty(n_chunks + 1, np.int64)
+    row_lo[0] = 0
+    r = 0
+    for c in range(1, n_chunks):
+        goal = (n * c) // n_chunks
+        while r < n_rows and cell_start[r * n2] < goal:
+            r += 1
+        row_lo[c] = r
+    row_lo[n_chunks] = n_rows
+    cap = np.empty(n_chunks, np.int64)
+    for c in range(n_chunks):
+        cap[c] = 6 * (cell_start[row_lo[c + 1] * n2] - cell_start[row_lo[c] * n2]) + 256
+    out_i, out_j, counts = _sweep_chunks(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap)
+    if np.any(counts > cap):   # a chunk denser than its room: sweep again with the counts known
+        cap = np.maximum(cap, counts)
+        out_i, out_j, counts = _sweep_chunks(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap)
+    n_pairs = 0
+    for c in range(n_chunks):
+        n_pairs += counts[c]
+    pi = np.empty(max(n_pairs, 2 * n + 1024), np.int64)
+    pj = np.empty(max(n_pairs, 2 * n + 1024), np.int64)
+    off = 0
+    m = 0
+    for c in range(n_chunks):
+        for q in range(counts[c]):
+            pi[m] = out_i[off + q]
+            pj[m] = out_j[off + q]
+            m += 1
+        off += cap[c]
     return pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items
+
+
+@nb.njit(parallel=True, cache=True)
+def _first_contacts(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag, periods, t_start,
+                    t_end):
+    """Contact searches of a block's candidate pairs in [t_start, t_end), in parallel: (times, iterations), iterations
+    EXCLUDED where a cheap bound rules the contact out (|Dx(t) - Dx(t0)| <= |Dv(t0)| (t - t0) + lag_i + lag_j along
+    the current paths), -1 where the search stopped undecided (see contact_time)."""
+    tc = np.empty(n_pairs)
+    its = np.empty(n_pairs, np.int64)
+    span = t_end - t_start
+    for q in nb.prange(n_pairs):
+        i = pi[q]
+        j = pj[q]
+        d2 = 0.0
+        dv2 = 0.0
+        for c in range(3):
+            d = _image(p[j, c] - p[i, c], periods[c])
+            d2 += d * d
+            dv = vel[j, c] - vel[i, c]
+            dv2 += dv * dv
+        reach = math.sqrt(dv2) * span + 1.02 * (lag[i] + lag[j]) + 0.5 * (diameter[i] + diameter[j])
+        if d2 > reach * reach:
+            tc[q] = math.inf
+            its[q] = EXCLUDED
+            continue
+        tc[q], its[q] = contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lat, vert)
+    return tc, its
 
 
 @nb.njit(cache=True)
@@ -653,23 +738,23 @@ def build_block(state, phys, t0, t1, counters):
     ht = np.empty(max(1024, 2 * n_pairs + n))
     hd = np.empty((ht.shape[0], 5), np.int64)
     hn = 0
+    tc, its = _first_contacts(s_t0, s_x0, s_v0, s_a, s_tau, s_d, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag,
+                              np.array(periods), t0, t1)
     for q in range(n_pairs):
-        # cheap exclusion first: |Dx(t) - Dx(t0)| <= |Dv(t0)| (t - t0) + lag_i + lag_j along the current paths
-        i = pi[q]
-        j = pj[q]
-        d2 = 0.0
-        dv2 = 0.0
-        for c in range(3):
-            d = _image(p[j, c] - p[i, c], periods[c])
-            d2 += d * d
-            dv = vel[j, c] - vel[i, c]
-            dv2 += dv * dv
-        reach = math.sqrt(dv2) * span + 1.02 * (lag[i] + lag[j]) + 0.5 * (state.diameter[i] + state.diameter[j])
-        if d2 > reach * reach:
+        if its[q] == EXCLUDED:
             counters[C_EXCLUDED] += 1
             continue
-        hn = _predict_into(s_t0, s_x0, s_v0, s_a, s_tau, s_d, s_stamp, ballistic, lat, vert, i, j, t0, t1, counters,
-                           ht, hd, hn)
+        i = pi[q]
+        j = pj[q]
+        counters[C_PREDICTIONS] += 1
+        if its[q] < 0:
+            counters[C_ROOT_FAILURES] += 1
+            counters[C_ITERATIONS] += MAX_ITERATIONS
+            hn = _heap_push(ht, hd, hn, tc[q], KIND_RECHECK, i, j, s_stamp[i], s_stamp[j])
+            continue
+        counters[C_ITERATIONS] += its[q]
+        if tc[q] < t1:
+            hn = _heap_push(ht, hd, hn, tc[q], KIND_COLLISION, i, j, s_stamp[i], s_stamp[j])
     for i in range(n):
         t_own = min(s_te[i], s_tr[i])
         if t_own < t1:

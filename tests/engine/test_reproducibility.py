@@ -177,3 +177,35 @@ def test_advance_takes_the_sample_at_its_end_time(t_end, dt):
     params = Params(collisions=False, turbulence=False, stations=(), lag_window=0.0, sample_interval=dt)
     sim = Simulation.from_arrays(params, [[0, 0.5, 0]], [[0, 0, 0]], [50e-6], [1000.0]).advance(t_end)
     assert len(sim.statistics().time) == round(t_end / dt) + 1
+
+
+def test_collisions_do_not_depend_on_the_number_of_threads():
+    """A dense colliding puff (1,000 particles of 87 um on a lattice with 10 % gaps, homogeneous turbulence, Stokes
+    drag, periodic box) on one thread and on every available thread: the same collision log bit for bit. The pair
+    sweep runs in a fixed number of chunks and the contact searches of a block in parallel; both give their results
+    in a fixed order, so the event sequence must not change with the thread count."""
+    import numba
+
+    most = numba.config.NUMBA_NUM_THREADS
+    if most < 2:
+        pytest.skip("only one numba thread available")
+    d = 87e-6
+    spacing = 1.1 * d
+    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(10), indexing="ij"), -1).reshape(-1, 3)
+    x = g * spacing + [0.0, 0.5, 0.0]
+    v = np.random.default_rng(9).normal(0, 0.05, x.shape) + [0.0, 6.55, 0.0]
+    params = Params(collisions=True, record_collisions=True, drag="stokes", turbulence_model="homogeneous",
+                    homogeneous_variance_lateral=0.01, homogeneous_variance_streamwise=0.01,
+                    homogeneous_eddy_lifetime=1e-3, lateral_period=10 * spacing, vertical_period=10 * spacing,
+                    stations=(), lag_window=0.0)
+    logs = []
+    for threads in (1, most):
+        numba.set_num_threads(threads)
+        try:
+            sim = Simulation.from_arrays(params, x, v, np.full(len(x), d), np.full(len(x), 1000.0), seed=2)
+            sim.advance(0.01)
+        finally:
+            numba.set_num_threads(1)
+        logs.append(sim.collision_log())
+    assert len(logs[0]) > 100
+    np.testing.assert_array_equal(logs[0], logs[1])
