@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 
 from .contact import MAX_ITERATIONS, _image, contact_time, resolve, separate_pressed
-from .kernels import own_event, sample_pass
+from .kernels import own_event, sample_pass, sample_pass_serial
 from .motion import move_to, set_drag
 
 # particles whose reserve exceeds FAST_RESERVE x the mean are "fast": the grid's cells are sized for the others, and
@@ -35,6 +35,12 @@ from .motion import move_to, set_drag
 FAST_RESERVE = 2.0
 # chunks of the pair sweep (run in parallel; a fixed number, so the pairs come in the same order on any thread count)
 SWEEP_CHUNKS = 16
+# below these sizes a parallel region costs more than it saves (waking a sleeping thread took ~0.5 ms on the
+# project's 2-core virtual machine with OpenMP's passive waiting): distance checks of a pair sweep, candidate pairs
+# of a block, particles of a statistics sample
+PARALLEL_CHECKS = 200_000
+PARALLEL_PAIRS = 10_000
+PARALLEL_SAMPLE = 100_000
 
 # counters
 (C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
@@ -442,6 +448,17 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
 def _sweep_chunks(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap):
     """The sweep of each chunk of rows into its own part (of capacity cap[c]) of one buffer, chunks in parallel.
     Returns (out_i, out_j, counts); a count above its capacity means that chunk must be swept again with more room."""
+    return _sweep_chunks_body(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap)
+
+
+@nb.njit(cache=True)
+def _sweep_chunks_serial(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap):
+    """As _sweep_chunks on the calling thread (the same chunks, so the same pairs in the same order)."""
+    return _sweep_chunks_body(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap)
+
+
+@nb.njit(cache=True, inline="always")
+def _sweep_chunks_body(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap):
     n_chunks = row_lo.shape[0] - 1
     off = np.zeros(n_chunks + 1, np.int64)
     for c in range(n_chunks):
@@ -541,10 +558,23 @@ def pair_grid(p, extent, cell, periods):
     cap = np.empty(n_chunks, np.int64)
     for c in range(n_chunks):
         cap[c] = 6 * (cell_start[row_lo[c + 1] * n2] - cell_start[row_lo[c] * n2]) + 256
-    out_i, out_j, counts = _sweep_chunks(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap)
-    if np.any(counts > cap):   # a chunk denser than its room: sweep again with the counts known
-        cap = np.maximum(cap, counts)
-        out_i, out_j, counts = _sweep_chunks(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods, cap)
+    # in parallel where the sweep is long enough to repay waking the other threads (~ 14 checks per particle pair
+    # of a cell); the chunks, and so the pairs and their order, are the same either way
+    work = 0
+    for k in range(total):
+        m = cell_start[k + 1] - cell_start[k]
+        work += m * m
+    parallel = 14 * work >= PARALLEL_CHECKS
+    for attempt in range(2):
+        if parallel:
+            out_i, out_j, counts = _sweep_chunks(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, periods,
+                                                 cap)
+        else:
+            out_i, out_j, counts = _sweep_chunks_serial(row_lo, sp, sr, cell_start, cell_items, ncell, per, one,
+                                                        periods, cap)
+        if not np.any(counts > cap):
+            break
+        cap = np.maximum(cap, counts)   # a chunk denser than its room: sweep again with the counts known
     n_pairs = 0
     for c in range(n_chunks):
         n_pairs += counts[c]
@@ -567,6 +597,21 @@ def _first_contacts(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, 
     """Contact searches of a block's candidate pairs in [t_start, t_end), in parallel: (times, iterations), iterations
     EXCLUDED where a cheap bound rules the contact out (|Dx(t) - Dx(t0)| <= |Dv(t0)| (t - t0) + lag_i + lag_j along
     the current paths), -1 where the search stopped undecided (see contact_time)."""
+    return _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag,
+                                periods, t_start, t_end)
+
+
+@nb.njit(cache=True)
+def _first_contacts_serial(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag, periods, t_start,
+                    t_end):
+    """As _first_contacts on the calling thread."""
+    return _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag,
+                                periods, t_start, t_end)
+
+
+@nb.njit(cache=True, inline="always")
+def _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag, periods, t_start,
+                    t_end):
     tc = np.empty(n_pairs)
     its = np.empty(n_pairs, np.int64)
     span = t_end - t_start
@@ -738,8 +783,12 @@ def build_block(state, phys, t0, t1, counters):
     ht = np.empty(max(1024, 2 * n_pairs + n))
     hd = np.empty((ht.shape[0], 5), np.int64)
     hn = 0
-    tc, its = _first_contacts(s_t0, s_x0, s_v0, s_a, s_tau, s_d, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag,
-                              np.array(periods), t0, t1)
+    if n_pairs >= PARALLEL_PAIRS:
+        tc, its = _first_contacts(s_t0, s_x0, s_v0, s_a, s_tau, s_d, ballistic, lat, vert, pi, pj, n_pairs, p, vel,
+                                  lag, np.array(periods), t0, t1)
+    else:
+        tc, its = _first_contacts_serial(s_t0, s_x0, s_v0, s_a, s_tau, s_d, ballistic, lat, vert, pi, pj, n_pairs, p,
+                                         vel, lag, np.array(periods), t0, t1)
     for q in range(n_pairs):
         if its[q] == EXCLUDED:
             counters[C_EXCLUDED] += 1
@@ -961,7 +1010,10 @@ def run_colliding(state, phys, obs, k, k_stop, t, t_end, dt_sample, block, count
                 has_blk = False
                 t = blk.scal[1]
         if k < k_stop and k * dt_sample <= t + 1e-12 * abs(t):
-            sample_pass(state, phys, obs, k, k * dt_sample)
+            if n >= PARALLEL_SAMPLE:
+                sample_pass(state, phys, obs, k, k * dt_sample)
+            else:
+                sample_pass_serial(state, phys, obs, k, k * dt_sample)
             obs.collisions[k] = counters[C_COLLISIONS]
             k += 1
             continue

@@ -61,6 +61,18 @@ def advance_all(state, phys, t):
 
 @nb.njit(parallel=True, cache=True)
 def sample_pass(state, phys, obs, k, t):
+    """The sample pass below on every numba thread."""
+    _sample_pass(state, phys, obs, k, t)
+
+
+@nb.njit(cache=True)
+def sample_pass_serial(state, phys, obs, k, t):
+    """The same on the calling thread: for small puffs, where waking the other threads costs more than it saves."""
+    _sample_pass(state, phys, obs, k, t)
+
+
+@nb.njit(cache=True, inline="always")
+def _sample_pass(state, phys, obs, k, t):
     """Sample ``k`` at time ``t`` of particles whose events before t are all processed (the collision driver):
     moments per species and R11 sums of the stations already started; then stations whose height the puff's mean
     has reached start.

@@ -180,10 +180,11 @@ def test_advance_takes_the_sample_at_its_end_time(t_end, dt):
 
 
 def test_collisions_do_not_depend_on_the_number_of_threads():
-    """A dense colliding puff (1,000 particles of 87 um on a lattice with 10 % gaps, homogeneous turbulence, Stokes
-    drag, periodic box) on one thread and on every available thread: the same collision log bit for bit. The pair
-    sweep runs in a fixed number of chunks and the contact searches of a block in parallel; both give their results
-    in a fixed order, so the event sequence must not change with the thread count."""
+    """A dense colliding puff (15,625 particles of 87 um on a lattice with 10 % gaps, homogeneous turbulence, Stokes
+    drag, periodic box) on one thread and on every available thread: the same collision log bit for bit. Dense
+    enough that the blocks take the parallel paths (about 27,000 candidate pairs a block, far above PARALLEL_PAIRS,
+    and a pair sweep above PARALLEL_CHECKS): the sweep runs in a fixed number of chunks and the contact searches in a
+    parallel loop, both with results in a fixed order, so the event sequence must not change with the threads."""
     import numba
 
     most = numba.config.NUMBA_NUM_THREADS
@@ -191,21 +192,21 @@ def test_collisions_do_not_depend_on_the_number_of_threads():
         pytest.skip("only one numba thread available")
     d = 87e-6
     spacing = 1.1 * d
-    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(10), indexing="ij"), -1).reshape(-1, 3)
+    g = np.stack(np.meshgrid(np.arange(25), np.arange(25), np.arange(25), indexing="ij"), -1).reshape(-1, 3)
     x = g * spacing + [0.0, 0.5, 0.0]
     v = np.random.default_rng(9).normal(0, 0.05, x.shape) + [0.0, 6.55, 0.0]
     params = Params(collisions=True, record_collisions=True, drag="stokes", turbulence_model="homogeneous",
                     homogeneous_variance_lateral=0.01, homogeneous_variance_streamwise=0.01,
-                    homogeneous_eddy_lifetime=1e-3, lateral_period=10 * spacing, vertical_period=10 * spacing,
+                    homogeneous_eddy_lifetime=1e-3, lateral_period=25 * spacing, vertical_period=25 * spacing,
                     stations=(), lag_window=0.0)
     logs = []
     for threads in (1, most):
         numba.set_num_threads(threads)
         try:
             sim = Simulation.from_arrays(params, x, v, np.full(len(x), d), np.full(len(x), 1000.0), seed=2)
-            sim.advance(0.01)
+            sim.advance(0.0015)
         finally:
             numba.set_num_threads(1)
         logs.append(sim.collision_log())
-    assert len(logs[0]) > 100
+    assert len(logs[0]) > 10000
     np.testing.assert_array_equal(logs[0], logs[1])
