@@ -62,8 +62,6 @@ class Block(NamedTuple):
     """One collision block in progress: what steps 1-4 built, and the event queue that step 5 consumes."""
     p: np.ndarray            # (N, 3) positions at the block start
     reserve: np.ndarray      # (N,) m, travel reserves
-    fast: np.ndarray         # (N,) bool, reserve above the grid's
-    fast_list: np.ndarray    # (N,) int64, indices of the fast particles (first ints[2])
     ncell: np.ndarray        # (3,) int64
     inv: np.ndarray          # (3,) 1/m, cells per metre
     lo: np.ndarray           # (3,) m, grid origin of the open dimensions
@@ -81,16 +79,16 @@ class Block(NamedTuple):
     ht: np.ndarray           # event heap: times
     hd: np.ndarray           # event heap: kind, a, b, stamp a, stamp b
     scal: np.ndarray         # t0, t1, d_max, r_cell, frame velocity (3), largest reserve so far
-    ints: np.ndarray         # heap size, overflow size, number of fast particles
+    ints: np.ndarray         # heap size, overflow size
 
 
 @nb.njit(cache=True)
 def _empty_block(n):
     z = np.zeros(1, np.int64)
-    return Block(np.zeros((1, 3)), np.zeros(1), np.zeros(1, np.bool_), z.copy(), np.ones(3, np.int64), np.ones(3),
+    return Block(np.zeros((1, 3)), np.zeros(1), np.ones(3, np.int64), np.ones(3),
                  np.zeros(3), np.zeros((1, 3), np.int64), np.zeros(2, np.int64), z.copy(), z.copy(), z.copy(),
                  np.zeros(2, np.int64), z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(1),
-                 np.zeros((1, 5), np.int64), np.zeros(8), np.zeros(3, np.int64))
+                 np.zeros((1, 5), np.int64), np.zeros(8), np.zeros(2, np.int64))
 
 
 # ---------------------------------------------------------------------------- event heap
@@ -226,12 +224,12 @@ def _wrap(c, n, periodic):
 
 
 @nb.njit(cache=True)
-def _scan_far(diameter, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells, skip_near,
-              with_fast, pi, pj, n_pairs):
-    """Slow candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
+def _scan_far(diameter, p, reserve, r_skip, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells,
+              skip_near, pi, pj, n_pairs):
+    """Candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
 
-    with_fast: also fast partners (reserve above the cell's); without, they are left to the grid of the fast ones.
-    skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
+    r_skip: partners of a larger reserve are left out (at a block's build: the fast ones, found on their own grid;
+    inf: none). skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
     """
     cx0 = cell_xyz[i, 0]
     cy0 = cell_xyz[i, 1]
@@ -275,7 +273,7 @@ def _scan_far(diameter, p, reserve, fast, periods, ncell, cell_xyz, cell_start, 
                     j = cell_items[q]
                     if j == i:
                         continue
-                    if fast[j] and not with_fast:
+                    if reserve[j] > r_skip:
                         continue
                     if not _is_candidate(diameter, p, reserve, periods, i, j):
                         continue
@@ -330,12 +328,18 @@ def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
 def _predict_into(t0, x0, v0, a, tau, diameter, stamp, ballistic, lat, vert, i, j, t, t1, counters, ht, hd, hn):
     """Predict pair (i, j) in [t, t1) and queue a contact found. Returns the heap size (capacity: caller)."""
     tc, its = contact_time(t0, x0, v0, a, tau, diameter, i, j, t, t1, ballistic, lat, vert)
+    return _queue_contact(tc, its, i, j, t1, stamp, counters, ht, hd, hn)
+
+
+@nb.njit(cache=True, inline="always")
+def _queue_contact(tc, its, i, j, t1, stamp, counters, ht, hd, hn):
+    """Count a contact search of pair (i, j) and queue its result: the collision if before t1, or a re-check where
+    the search stopped undecided (its < 0). Returns the heap size (capacity: caller)."""
     counters[C_PREDICTIONS] += 1
     if its < 0:
         counters[C_ROOT_FAILURES] += 1
         counters[C_ITERATIONS] += MAX_ITERATIONS
-        hn = _heap_push(ht, hd, hn, tc, KIND_RECHECK, i, j, stamp[i], stamp[j])
-        return hn
+        return _heap_push(ht, hd, hn, tc, KIND_RECHECK, i, j, stamp[i], stamp[j])
     counters[C_ITERATIONS] += its
     if tc < t1:
         hn = _heap_push(ht, hd, hn, tc, KIND_COLLISION, i, j, stamp[i], stamp[j])
@@ -695,7 +699,6 @@ def build_block(state, phys, t0, t1, counters):
     w1 /= n
     w2 /= n
     reserve = np.empty(n)
-    fast = np.zeros(n, np.bool_)
     r_sum = 0.0
     r_max = 0.0
     d_max = 0.0
@@ -712,20 +715,19 @@ def build_block(state, phys, t0, t1, counters):
             return False, _empty_block(n)
     counters[C_BLOCKS] += 1
     r_cell = min(r_max, FAST_RESERVE * r_sum / n)
-    for i in range(n):
-        fast[i] = reserve[i] > r_cell
     # the grid: cells at least d_max + 2 r_cell wide; candidate pairs by the half-stencil sweep
     extent = np.empty(n)
     for i in range(n):
         extent[i] = 0.5 * state.diameter[i] + reserve[i]
+    periods_a = np.array(periods)
     pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items = pair_grid(
-        p, extent, d_max + 2.0 * r_cell, np.array(periods))
+        p, extent, d_max + 2.0 * r_cell, periods_a)
     # fast particles: slow partners further than one cell away from the main grid, fast partners from their own grid
     reach_cells = np.empty(3, np.int64)
     fast_list = np.empty(n, np.int64)
     n_fast = 0
     for i in range(n):
-        if fast[i]:
+        if reserve[i] > r_cell:
             fast_list[n_fast] = i
             n_fast += 1
     for f in range(n_fast):
@@ -733,8 +735,8 @@ def build_block(state, phys, t0, t1, counters):
         reach = d_max + reserve[i] + r_cell
         for c in range(3):
             reach_cells[c] = int(math.ceil(reach * inv[c]))
-        pi, pj, n_pairs = _scan_far(s_d, p, reserve, fast, periods, ncell, cell_xyz, cell_start, cell_items, i,
-                                    reach_cells, True, False, pi, pj, n_pairs)
+        pi, pj, n_pairs = _scan_far(s_d, p, reserve, r_cell, periods, ncell, cell_xyz, cell_start, cell_items, i,
+                                    reach_cells, True, pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest reserve); pairs in adjacent cells of the main
     # grid were found by the stencil pass already
     if n_fast > 1:
@@ -748,7 +750,7 @@ def build_block(state, phys, t0, t1, counters):
                 fp[f, c] = p[i, c]
             fe[f] = extent[i]
             fe_max = max(fe_max, extent[i])
-        qi, qj, nq = pair_grid(fp, fe, 2.0 * fe_max, np.array(periods))[:3]
+        qi, qj, nq = pair_grid(fp, fe, 2.0 * fe_max, periods_a)[:3]
         for q in range(nq):
             i = fl[qi[q]]
             j = fl[qj[q]]
@@ -785,32 +787,22 @@ def build_block(state, phys, t0, t1, counters):
     hn = 0
     if n_pairs >= PARALLEL_PAIRS:
         tc, its = _first_contacts(s_t0, s_x0, s_v0, s_a, s_tau, s_d, ballistic, lat, vert, pi, pj, n_pairs, p, vel,
-                                  lag, np.array(periods), t0, t1)
+                                  lag, periods_a, t0, t1)
     else:
         tc, its = _first_contacts_serial(s_t0, s_x0, s_v0, s_a, s_tau, s_d, ballistic, lat, vert, pi, pj, n_pairs, p,
-                                         vel, lag, np.array(periods), t0, t1)
+                                         vel, lag, periods_a, t0, t1)
     for q in range(n_pairs):
         if its[q] == EXCLUDED:
             counters[C_EXCLUDED] += 1
-            continue
-        i = pi[q]
-        j = pj[q]
-        counters[C_PREDICTIONS] += 1
-        if its[q] < 0:
-            counters[C_ROOT_FAILURES] += 1
-            counters[C_ITERATIONS] += MAX_ITERATIONS
-            hn = _heap_push(ht, hd, hn, tc[q], KIND_RECHECK, i, j, s_stamp[i], s_stamp[j])
-            continue
-        counters[C_ITERATIONS] += its[q]
-        if tc[q] < t1:
-            hn = _heap_push(ht, hd, hn, tc[q], KIND_COLLISION, i, j, s_stamp[i], s_stamp[j])
+        else:
+            hn = _queue_contact(tc[q], its[q], pi[q], pj[q], t1, s_stamp, counters, ht, hd, hn)
     for i in range(n):
         t_own = min(s_te[i], s_tr[i])
         if t_own < t1:
             hn = _heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
     scal = np.array([t0, t1, d_max, r_cell, w0, w1, w2, r_max])
-    ints = np.array([hn, ov_n, n_fast])
-    return True, Block(p, reserve, fast, fast_list, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj,
+    ints = np.array([hn, ov_n])
+    return True, Block(p, reserve, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj,
                        nb_start, nb_list, ov_head, ov_next, ov_val, n_ov, ht, hd, scal, ints)
 
 
@@ -835,7 +827,7 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
     s_stamp = state.stamp
     s_te = state.t_eddy
     s_tr = state.t_refresh
-    (p, reserve, fast, fast_list, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj, nb_start, nb_list,
+    (p, reserve, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj, nb_start, nb_list,
      ov_head, ov_next, ov_val, n_ov, ht, hd, scal, ints) = blk
     t0 = scal[0]
     t1 = scal[1]
@@ -847,7 +839,6 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
     r_max = scal[7]
     hn = ints[0]
     ov_n = ints[1]
-    n_fast = ints[2]
     n_pairs = 0
     reach_cells = np.empty(3, np.int64)
     status = 0
@@ -933,8 +924,8 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
                 for c in range(3):
                     reach_cells[c] = int(math.ceil(reach * inv[c]))
                 m0 = n_pairs
-                pi, pj, n_pairs = _scan_far(s_d, p, reserve, fast, periods, ncell, cell_xyz, cell_start,
-                                            cell_items, i, reach_cells, False, True, pi, pj, n_pairs)
+                pi, pj, n_pairs = _scan_far(s_d, p, reserve, math.inf, periods, ncell, cell_xyz, cell_start,
+                                            cell_items, i, reach_cells, False, pi, pj, n_pairs)
                 for q2 in range(m0, n_pairs):
                     j = pj[q2]
                     if not _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
@@ -968,8 +959,7 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
     scal[7] = r_max
     ints[0] = hn
     ints[1] = ov_n
-    ints[2] = n_fast
-    blk = Block(p, reserve, fast, fast_list, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj, nb_start,
+    blk = Block(p, reserve, ncell, inv, lo, cell_xyz, cell_start, cell_items, pi, pj, nb_start,
                 nb_list, ov_head, ov_next, ov_val, n_ov, ht, hd, scal, ints)
     return blk, log_t, log_i, log_j, n_log, status
 
