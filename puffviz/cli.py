@@ -91,15 +91,13 @@ def _configure(scene, particles=None, seed=None, collisions=None):
         raise UsageError(f"--collisions: {err}") from None
 
 
-def run_scene(scene, label: str | None = None, stream=None):
+def _advance_in_chunks(scene, label: str | None = None, stream=None):
     """Build ``scene`` and advance it to ``scene.end_time()`` in ~10 ms chunks behind a progress bar.
 
-    Returns :class:`puffviz.results.RunResults` (wall time = build + advance, numba compilation included when the
-    cache is cold).
+    Returns (Simulation, wall s, CPU s); both times include the build (and numba compilation when the cache is cold).
     """
-    from .results import from_simulation
     end = scene.end_time()
-    start = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     with Progress(total=end, label=label or scene.name, stream=stream) as bar:
         sim = scene.build()
         n_chunks = max(1, math.ceil(end / SIMULATED_CHUNK - 1e-9))
@@ -107,7 +105,13 @@ def run_scene(scene, label: str | None = None, stream=None):
             t = min(end, i * SIMULATED_CHUNK)
             sim.advance(t)
             bar.update(t)
-    wall = time.perf_counter() - start
+    return sim, time.perf_counter() - wall0, time.process_time() - cpu0
+
+
+def run_scene(scene, label: str | None = None, stream=None):
+    """:func:`_advance_in_chunks`, as :class:`puffviz.results.RunResults` (wall time = build + advance)."""
+    from .results import from_simulation
+    sim, wall, _ = _advance_in_chunks(scene, label, stream)
     return from_simulation(sim, scene, wall_time=wall)
 
 
@@ -175,28 +179,14 @@ PAPER_PARTICLES = 12800
 
 
 def _run_for_figures(scene, label: str):
-    """Like :func:`run_scene`, keeping the collision engine's counters and the CPU time.
+    """Like :func:`run_scene`, keeping the engine's event counters and the CPU time.
 
-    Returns (RunResults, {"wall_time_s", "cpu_time_s", "counters"}).
+    Returns (RunResults, {"wall_time_s", "cpu_time_s", "counters", "lateral_period_m", "simulated_s"}).
     """
     from .results import from_simulation
-    end = scene.end_time()
-    wall0, cpu0 = time.perf_counter(), time.process_time()
-    with Progress(total=end, label=label) as bar:
-        sim = scene.build()
-        n_chunks = max(1, math.ceil(end / SIMULATED_CHUNK - 1e-9))
-        for i in range(1, n_chunks + 1):
-            t = min(end, i * SIMULATED_CHUNK)
-            sim.advance(t)
-            bar.update(t)
-    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-    counters = {}
-    collider = getattr(sim, "_collider", None)
-    if collider is not None and hasattr(collider, "counter_dict"):
-        counters = collider.counter_dict()
-    counters.update({f"sim_{k}": int(v) for k, v in getattr(sim, "counters", {}).items()})
-    info = {"wall_time_s": wall, "cpu_time_s": cpu, "counters": counters,
-            "lateral_period_m": sim.params.lateral_period, "simulated_s": end}
+    sim, wall, cpu = _advance_in_chunks(scene, label)
+    info = {"wall_time_s": wall, "cpu_time_s": cpu, "counters": sim.counters,
+            "lateral_period_m": sim.params.lateral_period, "simulated_s": scene.end_time()}
     return from_simulation(sim, scene, wall_time=wall, cpu_time_s=cpu), info
 
 
