@@ -88,8 +88,8 @@ class Simulation:
         self.params = params
         self.seed = seed
         self._state = state
-        # the state's positions are relative to this point (the release centroid): double precision then resolves
-        # contacts to ~1e-19 m near the release instead of the ~1e-16 m of coordinates of order 1 m
+        # the state's positions are relative to this point (the release centroid): near the release they are then of
+        # order 1 mm, with round-off ~1e-19 m instead of the ~1e-16 m of coordinates of order 1 m
         self._origin = np.array(origin, float)
         self._phys = physics_from(params, origin_y=self._origin[1])
         self._time = 0.0
