@@ -124,7 +124,7 @@ def _heap_push(ht, hd, n, t, kind, a, b, sa, sb):
     return n + 1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _heap_pop(ht, hd, n):
     """Remove the root (the caller has read it). Returns the new size."""
     n -= 1
@@ -151,7 +151,7 @@ def _heap_pop(ht, hd, n):
 
 
 # ---------------------------------------------------------------------------- reserves
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _travel_bound(t0, v0, a, tau, i, t, w0, w1, w2, span, ballistic):
     """Upper bound of |x_i(t+s) - x_i(t) - W s| for 0 <= s <= span along i's current trajectory (re-based or not)."""
     s = t - t0[i]
@@ -194,7 +194,7 @@ def _cell_index(p, lo, inv, n, period):
     return k
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _is_candidate(diameter, p, reserve, periods, i, j):
     d2 = 0.0
     for c in range(3):
@@ -297,7 +297,7 @@ def _cells_near(cell_xyz, ncell, periods, i, j):
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
     for q in range(nb_start[i], nb_start[i + 1]):
         if nb_list[q] == j:
@@ -324,7 +324,7 @@ def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
     return ov_next, ov_val, ov_n + 1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _predict_into(t0, x0, v0, a, tau, diameter, stamp, ballistic, lat, vert, i, j, t, t1, counters, ht, hd, hn):
     """Predict pair (i, j) in [t, t1) and queue a contact found. Returns the heap size (capacity: caller)."""
     tc, its = contact_time(t0, x0, v0, a, tau, diameter, i, j, t, t1, ballistic, lat, vert)

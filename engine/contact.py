@@ -36,7 +36,7 @@ def _image(d, period):
     return d
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_period):
     """Pieces of the overlap function of pair (i, j) at time t: (|Dx|², Dx.Dv, |Dv|², |Da|², |b_i|², |b_j|², E_i, E_j).
 
@@ -98,7 +98,7 @@ def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_
     return dx2, dxdv, dv2, da2, bi2, bj2, ei, ej
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period, vertical_period):
     """First time in [t_start, t_end) at which spheres i and j come into contact while approaching; inf if none.
 
@@ -162,26 +162,23 @@ def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, 
     return t, -1   # not decided within MAX_ITERATIONS: no contact before t; the caller resumes the search there
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
+def _line_of_centres(x0, i, j, lateral_period, vertical_period):
+    """The unit vector from i to j (minimum image), both based at the same time."""
+    d0 = _image(x0[j, 0] - x0[i, 0], lateral_period)
+    d1 = _image(x0[j, 1] - x0[i, 1], vertical_period)
+    d2 = _image(x0[j, 2] - x0[i, 2], lateral_period)
+    norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return d0 / norm, d1 / norm, d2 / norm
+
+
+@nb.njit(cache=True, _nrt=False)
 def resolve(state, i, j, t, phys):
     """Apply the collision impulse to pair (i, j), both re-based at time t. Returns the normal approach speed g.n.
 
     A pair that is not approaching (g.n <= 0) is left unchanged and the (non-positive) value is returned.
     """
-    n0 = 0.0
-    n1 = 0.0
-    n2 = 0.0
-    norm2 = 0.0
-    d = [0.0, 0.0, 0.0]
-    for c in range(3):
-        dc = state.x0[j, c] - state.x0[i, c]
-        dc = _image(dc, phys.vertical_period if c == 1 else phys.lateral_period)
-        d[c] = dc
-        norm2 += dc * dc
-    norm = math.sqrt(norm2)
-    n0 = d[0] / norm
-    n1 = d[1] / norm
-    n2 = d[2] / norm
+    n0, n1, n2 = _line_of_centres(state.x0, i, j, phys.lateral_period, phys.vertical_period)
     ri = 0.5 * state.diameter[i]
     rj = 0.5 * state.diameter[j]
     mi = state.mass[i]
@@ -247,7 +244,7 @@ def resolve(state, i, j, t, phys):
     return gn
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_period):
     """After the impulse of pair (i, j) (both based at the contact time, drag set): where the pair's own accelerations
     press it together, raise its normal separation speed to A t_c / 2, so that it stays apart for about t_c
@@ -260,22 +257,16 @@ def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_perio
     """
     if not t_c > 0.0:
         return False
-    norm2 = 0.0
-    d = [0.0, 0.0, 0.0]
-    for c in range(3):
-        dc = _image(state.x0[j, c] - state.x0[i, c], vertical_period if c == 1 else lateral_period)
-        d[c] = dc
-        norm2 += dc * dc
-    norm = math.sqrt(norm2)
+    n0, n1, n2 = _line_of_centres(state.x0, i, j, lateral_period, vertical_period)
     mi = state.mass[i]
     mj = state.mass[j]
     mstar = mi * mj / (mi + mj)
     approach = 0.0      # (v_i - v_j) . n: > 0 approaching
     for c in range(3):
-        approach += (state.v0[i, c] - state.v0[j, c]) * d[c] / norm
+        approach += (state.v0[i, c] - state.v0[j, c]) * (n0 if c == 0 else (n1 if c == 1 else n2))
     press = 0.0         # (dv_i/dt - dv_j/dt) . n at zero relative normal velocity: > 0 pressed together
     for c in range(3):
-        n = d[c] / norm
+        n = n0 if c == 0 else (n1 if c == 1 else n2)
         if ballistic:
             press += (state.a[i, c] - state.a[j, c]) * n
         else:
@@ -289,7 +280,7 @@ def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_perio
     if not extra > 0.0:
         return False
     for c in range(3):
-        n = d[c] / norm
+        n = n0 if c == 0 else (n1 if c == 1 else n2)
         state.v0[i, c] -= mstar / mi * extra * n
         state.v0[j, c] += mstar / mj * extra * n
     return True

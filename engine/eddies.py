@@ -15,7 +15,7 @@ from .motion import set_drag
 from .rng import eddy_normals
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def new_eddy(state, i, t, phys):
     """Give particle ``i`` (already re-based at time ``t``) a new eddy; set its drag and the eddy's end time.
 

@@ -36,7 +36,7 @@ def flow_tuple(params):
     ])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def turbulence_at(flow, y):
     """(lateral variance m²/s², streamwise variance m²/s², k m²/s², eps m²/s³, T_I s) at height ``y`` (m).
 

@@ -11,7 +11,7 @@ from .stats import (NCHUNK, NQ, Q_DX, Q_DY, Q_DY2, Q_DZ, Q_N, Q_U2, Q_UX, Q_UY, 
                     Q_Y2)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def own_event(state, i, t, phys):
     """Particle ``i``'s next own event at time ``t``: an eddy change, or a drag-factor refresh."""
     move_to(state, i, t, phys.ballistic)

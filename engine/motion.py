@@ -42,7 +42,7 @@ def point(x0, v0, a, tau, ballistic, s):
     return x0 + a * s + (v0 - a) * tau * em1, a + (v0 - a) * (1.0 - em1)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def trajectory_point(t0, x0, v0, a, tau, i, t, ballistic, out_x, out_v):
     """Write particle ``i``'s position and velocity at time ``t`` into ``out_x``, ``out_v`` (length 3).
 
@@ -72,7 +72,7 @@ def position_velocity(state, i, t, ballistic, out_x, out_v):
     trajectory_point(state.t0, state.x0, state.v0, state.a, state.tau, i, t, ballistic, out_x, out_v)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def move_to(state, i, t, ballistic):
     """Re-base particle ``i``'s trajectory at time ``t`` (its local clock jumps to t)."""
     s = t - state.t0[i]
@@ -96,7 +96,7 @@ def move_to(state, i, t, ballistic):
     state.t0[i] = t
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def set_drag(state, i, drag_mode, nu):
     """Evaluate f from the current slip |u - u_p| and set tau and the terminal velocity a of the interval."""
     if drag_mode == 2:
