@@ -353,12 +353,22 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
     n0 = ncell[0]
     n1 = ncell[1]
     n2 = ncell[2]
+    # loop invariants as scalars (array reads could not be kept in registers across the stores below)
+    per0 = per[0]
+    per1 = per[1]
+    per2 = per[2]
+    one0 = one[0]
+    one1 = one[1]
+    one2 = one[2]
+    l0 = periods[0]
+    l1 = periods[1]
+    l2 = periods[2]
     m = 0
     for row0 in range(r0, r1):
         cx0 = row0 // n1
-        cy0 = row0 % n1
+        cy0 = row0 - cx0 * n1
         for cz0 in range(n2):
-            k = (cx0 * n1 + cy0) * n2 + cz0
+            k = row0 * n2 + cz0
             a0 = cell_start[k]
             a1 = cell_start[k + 1]
             if a0 == a1:
@@ -375,26 +385,26 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
                     cy = cy0
                 sx = 0.0
                 sy = 0.0
-                if row < 3 and one[0] or (row < 4 and row != 1 and one[1]):
+                if row < 3 and one0 or (row < 4 and row != 1 and one1):
                     continue   # that neighbour is the cell itself (a periodic dimension of one cell)
                 if cx >= n0:
-                    if not per[0]:
+                    if not per0:
                         continue
                     cx -= n0
-                    sx = periods[0]
+                    sx = l0
                 if cy < 0 or cy >= n1:
-                    if not per[1]:
+                    if not per1:
                         continue
-                    sy = -periods[1] if cy < 0 else periods[1]
+                    sy = -l1 if cy < 0 else l1
                     cy = cy + n1 if cy < 0 else cy - n1
                 base = (cx * n1 + cy) * n2
                 # the row's z range in up to three pieces: below the wrap, the main part, above the wrap
                 z_lo = cz0 - 1 if row < 4 else cz0
                 z_hi = cz0 + 1
-                if one[2]:
+                if one2:
                     z_lo = 0
                     z_hi = 0
-                elif not per[2]:
+                elif not per2:
                     z_lo = max(z_lo, 0)
                     z_hi = min(z_hi, n2 - 1)
                 for piece in range(3):
@@ -404,7 +414,7 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
                             continue
                         b0 = cell_start[base + n2 - 1]
                         b1 = cell_start[base + n2]
-                        sz = -periods[2]
+                        sz = -l2
                     elif piece == 1:
                         m0 = max(z_lo, 0)
                         m1 = min(z_hi, n2 - 1)
@@ -417,7 +427,7 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
                             continue
                         b0 = cell_start[base]
                         b1 = cell_start[base + 1]
-                        sz = periods[2]
+                        sz = l2
                     if b0 == b1:
                         continue
                     for qa in range(a0, a1):
@@ -425,27 +435,27 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
                         ya = sp[qa, 1] - sy
                         za = sp[qa, 2] - sz
                         ra = sr[qa]
+                        ia = cell_items[qa]
                         start = b0
                         if row == 4 and piece == 1:
                             start = qa + 1   # own cell: the particles after qa; then the next cell
+                        # without branches on the distance: each candidate is written at slot m and kept (m + 1)
+                        # only if close enough (a periodic dimension of one cell takes its minimum image)
                         for qb in range(start, b1):
                             cut = ra + sr[qb]
-                            dy = sp[qb, 1] - ya
-                            if one[1]:
-                                dy -= periods[1] * math.floor(dy / periods[1] + 0.5)
-                            if dy > cut or dy < -cut:
-                                continue
                             dx = sp[qb, 0] - xa
-                            if one[0]:
-                                dx -= periods[0] * math.floor(dx / periods[0] + 0.5)
+                            dy = sp[qb, 1] - ya
                             dz = sp[qb, 2] - za
-                            if one[2]:
-                                dz -= periods[2] * math.floor(dz / periods[2] + 0.5)
-                            if dx * dx + dy * dy + dz * dz <= cut * cut:
-                                if m < cap:
-                                    out_i[off + m] = cell_items[qa]
-                                    out_j[off + m] = cell_items[qb]
-                                m += 1
+                            if one0:
+                                dx -= l0 * math.floor(dx / l0 + 0.5)
+                            if one1:
+                                dy -= l1 * math.floor(dy / l1 + 0.5)
+                            if one2:
+                                dz -= l2 * math.floor(dz / l2 + 0.5)
+                            if m < cap:
+                                out_i[off + m] = ia
+                                out_j[off + m] = cell_items[qb]
+                            m += dx * dx + dy * dy + dz * dz <= cut * cut
     return m
 
 @nb.njit(parallel=True, cache=True)
