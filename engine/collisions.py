@@ -194,16 +194,6 @@ def _cell_index(p, lo, inv, n, period):
     return k
 
 
-@nb.njit(cache=True, _nrt=False)
-def _is_candidate(diameter, p, reserve, periods, i, j):
-    d2 = 0.0
-    for c in range(3):
-        d = _image(p[j, c] - p[i, c], periods[c])
-        d2 += d * d
-    cut = 0.5 * (diameter[i] + diameter[j]) + reserve[i] + reserve[j]
-    return d2 <= cut * cut
-
-
 @nb.njit(cache=True)
 def _grow_pairs(pi, pj, n):
     pi2 = np.empty(2 * n + 1024, np.int64)
@@ -223,65 +213,123 @@ def _wrap(c, n, periodic):
     return c
 
 
+@nb.njit(cache=True, inline="always")
+def _axis_range(x, lo, inv, n, period, reach):
+    """Cells along one axis that a ball of radius ``reach`` around coordinate x can touch: (u, k_lo, k_hi, all) with
+    u the continuous cell coordinate of x and k_lo..k_hi unwrapped cell numbers (clipped where the axis is open);
+    all: a periodic axis covered once round (then k_lo..k_hi = 0..n-1 and no cell is nearer than another)."""
+    if period > 0.0:
+        u = (x - period * math.floor(x / period)) * inv
+    else:
+        u = (x - lo) * inv
+    r = reach * inv * (1.0 + 1e-9) + 1e-9   # a hair wider than the ball: round-off cannot lose a cell
+    k_lo = int(math.floor(u - r))
+    k_hi = int(math.floor(u + r))
+    if period > 0.0:
+        if k_hi - k_lo + 1 >= n:
+            return u, 0, n - 1, True
+        return u, k_lo, k_hi, False
+    return u, max(k_lo, 0), min(k_hi, n - 1), False
+
+
+@nb.njit(cache=True, inline="always")
+def _slab_gap(u, k, inv, all_cells):
+    """Distance (m) from continuous cell coordinate u to the cell slab [k, k + 1) along one axis."""
+    if all_cells:
+        return 0.0
+    return max(k - u, u - (k + 1), 0.0) / inv
+
+
 @nb.njit(cache=True)
-def _scan_far(diameter, p, reserve, r_skip, periods, ncell, cell_xyz, cell_start, cell_items, i, reach_cells,
+def _scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, i, reach,
               skip_near, pi, pj, n_pairs):
-    """Candidates of particle i within ``reach_cells`` cells (per dimension). Returns (pi, pj, n_pairs).
+    """Candidates of particle i among the particles of the cells that the ball of radius ``reach`` around it touches.
+    Returns (pi, pj, n_pairs).
 
     r_skip: partners of a larger reserve are left out (at a block's build: the fast ones, found on their own grid;
     inf: none). skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
+    Cells are visited x, then y, then z, each in ascending offset from i's; those of a z column as contiguous runs.
     """
+    n0 = ncell[0]
+    n1 = ncell[1]
+    n2 = ncell[2]
+    l0 = periods[0]
+    l1 = periods[1]
+    l2 = periods[2]
     cx0 = cell_xyz[i, 0]
     cy0 = cell_xyz[i, 1]
     cz0 = cell_xyz[i, 2]
-    mx = min(reach_cells[0], ncell[0])
-    my = min(reach_cells[1], ncell[1])
-    mz = min(reach_cells[2], ncell[2])
-    for ox in range(-mx, mx + 1):
-        if periods[0] > 0.0 and 2 * mx + 1 > ncell[0] and ox + mx >= ncell[0]:
-            break
-        cx = _wrap(cx0 + ox, ncell[0], periods[0] > 0.0) if not (periods[0] > 0.0 and 2 * mx + 1 > ncell[0]) \
-            else ox + mx
-        if cx < 0:
-            continue
-        for oy in range(-my, my + 1):
-            if periods[1] > 0.0 and 2 * my + 1 > ncell[1] and oy + my >= ncell[1]:
-                break
-            cy = _wrap(cy0 + oy, ncell[1], periods[1] > 0.0) if not (periods[1] > 0.0 and 2 * my + 1 > ncell[1]) \
-                else oy + my
-            if cy < 0:
+    xi = p[i, 0]
+    yi = p[i, 1]
+    zi = p[i, 2]
+    ux, x_lo, x_hi, x_all = _axis_range(xi, lo[0], inv[0], n0, l0, reach)
+    uy, y_lo, y_hi, y_all = _axis_range(yi, lo[1], inv[1], n1, l1, reach)
+    uz, z_lo, z_hi, z_all = _axis_range(zi, lo[2], inv[2], n2, l2, reach)
+    reach2 = (reach * (1.0 + 1e-9)) ** 2
+    for kx in range(x_lo, x_hi + 1):
+        gx = _slab_gap(ux, kx, inv[0], x_all)
+        cx = kx % n0 if l0 > 0.0 else kx
+        dcx = abs(cx - cx0)
+        if l0 > 0.0:
+            dcx = min(dcx, n0 - dcx)
+        for ky in range(y_lo, y_hi + 1):
+            gy = _slab_gap(uy, ky, inv[1], y_all)
+            rem2 = reach2 - gx * gx - gy * gy
+            if rem2 < 0.0:
                 continue
-            for oz in range(-mz, mz + 1):
-                if periods[2] > 0.0 and 2 * mz + 1 > ncell[2] and oz + mz >= ncell[2]:
-                    break
-                cz = _wrap(cz0 + oz, ncell[2], periods[2] > 0.0) if not (periods[2] > 0.0 and 2 * mz + 1 > ncell[2]) \
-                    else oz + mz
-                if cz < 0:
-                    continue
-                if skip_near:
-                    near = True
-                    for c, cc, c0 in ((0, cx, cx0), (1, cy, cy0), (2, cz, cz0)):
-                        dd = abs(cc - c0)
-                        if periods[c] > 0.0:
-                            dd = min(dd, ncell[c] - dd)
-                        if dd > 1:
-                            near = False
+            cy = ky % n1 if l1 > 0.0 else ky
+            dcy = abs(cy - cy0)
+            if l1 > 0.0:
+                dcy = min(dcy, n1 - dcy)
+            near = skip_near and dcx <= 1 and dcy <= 1
+            # the z cells this column's slice of the ball touches
+            if z_all:
+                k_lo = 0
+                k_hi = n2 - 1
+            else:
+                rz = math.sqrt(rem2) * inv[2] + 1e-9
+                k_lo = max(z_lo, int(math.floor(uz - rz)))
+                k_hi = min(z_hi, int(math.floor(uz + rz)))
+            base = (cx * n1 + cy) * n2
+            # runs of consecutive stored cells: split where the axis wraps and around i's own z cells (near)
+            kz = k_lo
+            while kz <= k_hi:
+                cz = kz % n2 if l2 > 0.0 else kz
+                if near:
+                    dcz = abs(cz - cz0)
+                    if l2 > 0.0:
+                        dcz = min(dcz, n2 - dcz)
+                    if dcz <= 1:
+                        kz += 1
+                        continue
+                # extend the run while the next cell is stored next to this one and is not skipped
+                run = 1
+                while kz + run <= k_hi:
+                    c2 = (kz + run) % n2 if l2 > 0.0 else kz + run
+                    if c2 != cz + run:
+                        break
                     if near:
-                        continue
-                cell = (cx * ncell[1] + cy) * ncell[2] + cz
-                for q in range(cell_start[cell], cell_start[cell + 1]):
+                        d2 = abs(c2 - cz0)
+                        if l2 > 0.0:
+                            d2 = min(d2, n2 - d2)
+                        if d2 <= 1:
+                            break
+                    run += 1
+                for q in range(cell_start[base + cz], cell_start[base + cz + run]):
                     j = cell_items[q]
-                    if j == i:
+                    if j == i or reserve[j] > r_skip:
                         continue
-                    if reserve[j] > r_skip:
-                        continue
-                    if not _is_candidate(diameter, p, reserve, periods, i, j):
-                        continue
-                    if n_pairs == pi.shape[0]:
-                        pi, pj = _grow_pairs(pi, pj, n_pairs)
-                    pi[n_pairs] = i
-                    pj[n_pairs] = j
-                    n_pairs += 1
+                    dx = _image(p[j, 0] - xi, l0)
+                    dy = _image(p[j, 1] - yi, l1)
+                    dz = _image(p[j, 2] - zi, l2)
+                    cut = 0.5 * (diameter[i] + diameter[j]) + reserve[i] + reserve[j]
+                    if dx * dx + dy * dy + dz * dz <= cut * cut:
+                        if n_pairs == pi.shape[0]:
+                            pi, pj = _grow_pairs(pi, pj, n_pairs)
+                        pi[n_pairs] = i
+                        pj[n_pairs] = j
+                        n_pairs += 1
+                kz += run
     return pi, pj, n_pairs
 
 
@@ -733,7 +781,6 @@ def build_block(state, phys, t0, t1, counters):
     pi, pj, n_pairs, ncell, inv, lo, cell_xyz, cell_start, cell_items = pair_grid(
         p, extent, d_max + 2.0 * r_cell, periods_a)
     # fast particles: slow partners further than one cell away from the main grid, fast partners from their own grid
-    reach_cells = np.empty(3, np.int64)
     fast_list = np.empty(n, np.int64)
     n_fast = 0
     for i in range(n):
@@ -742,11 +789,8 @@ def build_block(state, phys, t0, t1, counters):
             n_fast += 1
     for f in range(n_fast):
         i = fast_list[f]
-        reach = d_max + reserve[i] + r_cell
-        for c in range(3):
-            reach_cells[c] = int(math.ceil(reach * inv[c]))
-        pi, pj, n_pairs = _scan_far(s_d, p, reserve, r_cell, periods, ncell, cell_xyz, cell_start, cell_items, i,
-                                    reach_cells, True, pi, pj, n_pairs)
+        pi, pj, n_pairs = _scan_far(s_d, p, reserve, r_cell, periods, ncell, inv, lo, cell_xyz, cell_start,
+                                    cell_items, i, d_max + reserve[i] + r_cell, True, pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest reserve); pairs in adjacent cells of the main
     # grid were found by the stencil pass already
     if n_fast > 1:
@@ -850,7 +894,6 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
     hn = ints[0]
     ov_n = ints[1]
     n_pairs = 0
-    reach_cells = np.empty(3, np.int64)
     status = 0
     # the event loop
     touched = np.empty(2, np.int64)
@@ -930,12 +973,9 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
                 counters[C_REQUERIES] += 1
                 # every partner, slow or fast, lies within d_max + reserve_i + the largest reserve of the block
                 r_max = max(r_max, reserve[i])
-                reach = d_max + reserve[i] + r_max
-                for c in range(3):
-                    reach_cells[c] = int(math.ceil(reach * inv[c]))
                 m0 = n_pairs
-                pi, pj, n_pairs = _scan_far(s_d, p, reserve, math.inf, periods, ncell, cell_xyz, cell_start,
-                                            cell_items, i, reach_cells, False, pi, pj, n_pairs)
+                pi, pj, n_pairs = _scan_far(s_d, p, reserve, math.inf, periods, ncell, inv, lo, cell_xyz, cell_start,
+                                            cell_items, i, d_max + reserve[i] + r_max, False, pi, pj, n_pairs)
                 for q2 in range(m0, n_pairs):
                     j = pj[q2]
                     if not _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
