@@ -240,11 +240,12 @@ def _slab_gap(u, k, inv, all_cells):
     return max(k - u, u - (k + 1), 0.0) / inv
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, _nrt=False)
 def _scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, i, reach,
               skip_near, pi, pj, n_pairs):
-    """Candidates of particle i among the particles of the cells that the ball of radius ``reach`` around it touches.
-    Returns (pi, pj, n_pairs).
+    """Candidates of particle i among the particles of the cells that the ball of radius ``reach`` around it touches,
+    appended to pi/pj from n_pairs. Returns the new count; where it exceeds the room, only those that fitted were
+    written (see _scan_far_into). Allocates nothing (called per particle: no reference counting, see _nrt).
 
     r_skip: partners of a larger reserve are left out (at a block's build: the fast ones, found on their own grid;
     inf: none). skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
@@ -324,13 +325,31 @@ def _scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, c
                     dz = _image(p[j, 2] - zi, l2)
                     cut = 0.5 * (diameter[i] + diameter[j]) + reserve[i] + reserve[j]
                     if dx * dx + dy * dy + dz * dz <= cut * cut:
-                        if n_pairs == pi.shape[0]:
-                            pi, pj = _grow_pairs(pi, pj, n_pairs)
-                        pi[n_pairs] = i
-                        pj[n_pairs] = j
+                        if n_pairs < pi.shape[0]:
+                            pi[n_pairs] = i
+                            pj[n_pairs] = j
                         n_pairs += 1
                 kz += run
-    return pi, pj, n_pairs
+    return n_pairs
+
+
+@nb.njit(cache=True, inline="always")
+def _scan_far_into(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, i, reach,
+                   skip_near, pi, pj, n_pairs):
+    """_scan_far with room made as needed. Returns (pi, pj, n_pairs)."""
+    m = _scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, i, reach,
+                  skip_near, pi, pj, n_pairs)
+    if m > pi.shape[0]:
+        size = max(2 * pi.shape[0], m + 1024)
+        pi2 = np.empty(size, np.int64)
+        pj2 = np.empty(size, np.int64)
+        pi2[:n_pairs] = pi[:n_pairs]
+        pj2[:n_pairs] = pj[:n_pairs]
+        pi = pi2
+        pj = pj2
+        m = _scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, i,
+                      reach, skip_near, pi, pj, n_pairs)
+    return pi, pj, m
 
 
 @nb.njit(cache=True, inline="always")
@@ -547,11 +566,18 @@ def pair_grid(p, extent, cell, periods):
     # a periodic dimension with fewer than 4 cells is one cell: with 3, cells 0 and 2 are neighbours only across the
     # boundary, and a pair of cut above L/3 there may be nearest through the other side (pairs are measured by shifted
     # images below, exact for 4 or more cells)
-    lo = np.empty(3)
-    hi = np.empty(3)
-    for c in range(3):
-        lo[c] = p[:, c].min()
-        hi[c] = p[:, c].max()
+    lo = np.zeros(3)
+    hi = np.zeros(3)
+    for c in range(min(n, 1) * 3):
+        lo[c] = p[0, c]
+        hi[c] = p[0, c]
+    for i in range(1, n):   # one pass over the rows (a column's min() is a strided pass each)
+        for c in range(3):
+            x = p[i, c]
+            if x < lo[c]:
+                lo[c] = x
+            if x > hi[c]:
+                hi[c] = x
     ncell = np.empty(3, np.int64)
     inv = np.empty(3)
     while True:
@@ -789,7 +815,7 @@ def build_block(state, phys, t0, t1, counters):
             n_fast += 1
     for f in range(n_fast):
         i = fast_list[f]
-        pi, pj, n_pairs = _scan_far(s_d, p, reserve, r_cell, periods, ncell, inv, lo, cell_xyz, cell_start,
+        pi, pj, n_pairs = _scan_far_into(s_d, p, reserve, r_cell, periods, ncell, inv, lo, cell_xyz, cell_start,
                                     cell_items, i, d_max + reserve[i] + r_cell, True, pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest reserve); pairs in adjacent cells of the main
     # grid were found by the stencil pass already
@@ -974,7 +1000,7 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
                 # every partner, slow or fast, lies within d_max + reserve_i + the largest reserve of the block
                 r_max = max(r_max, reserve[i])
                 m0 = n_pairs
-                pi, pj, n_pairs = _scan_far(s_d, p, reserve, math.inf, periods, ncell, inv, lo, cell_xyz, cell_start,
+                pi, pj, n_pairs = _scan_far_into(s_d, p, reserve, math.inf, periods, ncell, inv, lo, cell_xyz, cell_start,
                                             cell_items, i, d_max + reserve[i] + r_max, False, pi, pj, n_pairs)
                 for q2 in range(m0, n_pairs):
                     j = pj[q2]

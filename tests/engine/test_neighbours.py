@@ -81,3 +81,51 @@ def test_pair_grid_finds_wide_pairs_in_adjacent_cells():
         assert want <= got, (f"trial {trial}: periods {periods.tolist()}, cells {ncell.tolist()}: missed "
                              f"{sorted(want - got)[:5]}")
         assert got <= all_pairs(p, extent, periods), f"trial {trial}: reported pairs farther than their cut"
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("skip_near", [False, True])
+def test_far_scan_finds_every_partner_within_reach(seed, skip_near):
+    """engine.collisions._scan_far_into, the search of one particle's partners far out on the grid (fast particles at
+    a block's build, reserve re-searches in a block), against numpy: every j != i with |minimum image of p_j - p_i|
+    <= (d_i + d_j)/2 + r_i + r_j, for a search radius that covers the largest such cut; with skip_near, less those in
+    the same or adjacent cells (the stencil pass finds them). Grids periodic in none, some or all dimensions; the pair
+    buffers start with room for one pair, so that the scan must make room and search again. Exact set comparison."""
+    from engine.collisions import _scan_far_into
+
+    rng = np.random.default_rng(100 + seed)
+    for trial in range(30):
+        n = int(rng.integers(2, 300))
+        side = rng.uniform(1.0, 4.0)
+        periods = np.array([side if rng.random() < 0.6 else 0.0, side if rng.random() < 0.5 else 0.0,
+                            side if rng.random() < 0.6 else 0.0])
+        box = np.where(periods > 0, periods, side)
+        p = rng.uniform(0, 1, (n, 3)) * box + rng.integers(-2, 3, 3) * box * (periods > 0)
+        diameter = rng.uniform(0.005, 0.02, n) * side
+        reserve = rng.uniform(0.0, 0.05, n) * side
+        i = int(rng.integers(n))
+        reserve[i] = rng.uniform(0.05, 0.25) * side                  # a fast particle: a wide search
+        cell = (diameter.max() + 2 * np.sort(reserve)[-2]) * rng.uniform(1.0, 1.3)
+        _, _, _, ncell, inv, lo, cell_xyz, cell_start, cell_items = pair_grid(p, 0.5 * diameter + reserve, cell,
+                                                                              periods)
+        reach = diameter.max() + reserve[i] + np.delete(reserve, i).max()
+        pi = np.zeros(1, np.int64)
+        pj = np.zeros(1, np.int64)
+        pi, pj, m = _scan_far_into(diameter, p, reserve, np.inf, (periods[0], periods[1], periods[2]), ncell, inv,
+                                   lo, cell_xyz, cell_start, cell_items, i, reach, skip_near, pi, pj, 0)
+        assert np.all(pi[:m] == i)
+        got = pj[:m].tolist()
+        assert len(set(got)) == m, "a partner was reported twice"
+        d = p - p[i]
+        for c in range(3):
+            if periods[c] > 0:
+                d[:, c] -= periods[c] * np.round(d[:, c] / periods[c])
+        close = np.sqrt((d ** 2).sum(1)) <= 0.5 * (diameter + diameter[i]) + reserve + reserve[i]
+        close[i] = False
+        if skip_near:
+            gap = np.abs(cell_xyz - cell_xyz[i])
+            gap = np.where(periods > 0, np.minimum(gap, ncell - gap), gap)
+            close &= ~np.all(gap <= 1, axis=1)
+        want = set(np.nonzero(close)[0].tolist())
+        assert set(got) == want, (f"trial {trial}: n = {n}, periods {periods.tolist()}, cells {ncell.tolist()}: "
+                                  f"{len(set(got) - want)} extra, {len(want - set(got))} missed")
