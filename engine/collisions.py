@@ -683,8 +683,9 @@ def pair_grid(p, extent, cell, periods):
 def _first_contacts(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag, periods, t_start,
                     t_end):
     """Contact searches of a block's candidate pairs in [t_start, t_end), in parallel: (times, iterations), iterations
-    EXCLUDED where a cheap bound rules the contact out (|Dx(t) - Dx(t0)| <= |Dv(t0)| (t - t0) + lag_i + lag_j along
-    the current paths), -1 where the search stopped undecided (see contact_time)."""
+    EXCLUDED where a cheap bound rules the contact out (the straight relative path Dx(t0) + Dv(t0) (t - t0) stays
+    further than sigma + lag_i + lag_j, the bound on each path's curvature), -1 where the search stopped undecided
+    (see contact_time)."""
     return _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi, pj, n_pairs, p, vel, lag,
                                 periods, t_start, t_end)
 
@@ -708,13 +709,21 @@ def _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi,
         j = pj[q]
         d2 = 0.0
         dv2 = 0.0
+        ddv = 0.0
         for c in range(3):
             d = _image(p[j, c] - p[i, c], periods[c])
             d2 += d * d
             dv = vel[j, c] - vel[i, c]
             dv2 += dv * dv
-        reach = math.sqrt(dv2) * span + 1.02 * (lag[i] + lag[j]) + 0.5 * (diameter[i] + diameter[j])
-        if d2 > reach * reach:
+            ddv += d * dv
+        # |Dx(t) - Dx(t0) - Dv(t0) s| <= lag_i + lag_j: no contact if the straight relative path stays further than
+        # sigma + the lags over the block (closest approach at s* = -Dx.Dv/|Dv|² clipped to [0, span])
+        s = 0.0
+        if ddv < 0.0 and dv2 > 0.0:
+            s = min(-ddv / dv2, span)
+        closest2 = d2 + 2.0 * ddv * s + dv2 * s * s
+        reach = 1.02 * (lag[i] + lag[j]) + 0.5 * (diameter[i] + diameter[j])
+        if closest2 > 1.0000001 * reach * reach:
             tc[q] = math.inf
             its[q] = EXCLUDED
             continue
