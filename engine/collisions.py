@@ -434,11 +434,43 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
     for row0 in range(r0, r1):
         cx0 = row0 // n1
         cy0 = row0 - cx0 * n1
+        # every x-y neighbour row of this one lies inside the grid (no wrap, no image), no dimension of one cell
+        inner_row = cx0 + 1 < n0 and 1 <= cy0 and cy0 + 1 < n1 and not (one0 or one1 or one2)
         for cz0 in range(n2):
             k = row0 * n2 + cz0
             a0 = cell_start[k]
             a1 = cell_start[k + 1]
             if a0 == a1:
+                continue
+            if inner_row and 1 <= cz0 <= n2 - 2:
+                # an inner cell (no neighbour across a boundary): the same rows and order as below, without the
+                # wrapping and the images
+                for row in range(5):
+                    if row < 3:
+                        base = ((cx0 + 1) * n1 + cy0 + row - 1) * n2
+                    elif row == 3:
+                        base = (row0 + 1) * n2
+                    else:
+                        base = row0 * n2
+                    b0 = cell_start[base + cz0 - 1] if row < 4 else a0
+                    b1 = cell_start[base + cz0 + 2]
+                    if b0 == b1:
+                        continue
+                    for qa in range(a0, a1):
+                        xa = sp[qa, 0]
+                        ya = sp[qa, 1]
+                        za = sp[qa, 2]
+                        ra = sr[qa]
+                        ia = cell_items[qa]
+                        for qb in range(qa + 1 if row == 4 else b0, b1):
+                            cut = ra + sr[qb]
+                            dx = sp[qb, 0] - xa
+                            dy = sp[qb, 1] - ya
+                            dz = sp[qb, 2] - za
+                            if m < cap:
+                                out_i[off + m] = ia
+                                out_j[off + m] = cell_items[qb]
+                            m += dx * dx + dy * dy + dz * dz <= cut * cut
                 continue
             for row in range(5):
                 if row < 3:
@@ -595,30 +627,37 @@ def pair_grid(p, extent, cell, periods):
             break
         cell *= 1.2
     cell_xyz = np.empty((n, 3), np.int64)
+    cell_of = np.empty(n, np.int64)
+    wrapped = np.empty((n, 3))   # positions wrapped into the periodic box
     cell_start = np.zeros(total + 1, np.int64)
     for i in range(n):
-        for c in range(3):
-            cell_xyz[i, c] = _cell_index(p[i, c], lo[c], inv[c], ncell[c], periods[c])
-        k = (cell_xyz[i, 0] * ncell[1] + cell_xyz[i, 1]) * ncell[2] + cell_xyz[i, 2]
-        cell_start[k + 1] += 1
-    for k in range(total):
-        cell_start[k + 1] += cell_start[k]
-    fill = cell_start[:-1].copy()
-    cell_items = np.empty(n, np.int64)
-    for i in range(n):
-        k = (cell_xyz[i, 0] * ncell[1] + cell_xyz[i, 1]) * ncell[2] + cell_xyz[i, 2]
-        cell_items[fill[k]] = i
-        fill[k] += 1
-    # particles in cell order, positions wrapped into the periodic box: contiguous memory for the pair sweep
-    sp = np.empty((n, 3))
-    sr = np.empty(n)     # radius + reserve
-    for q in range(n):
-        i = cell_items[q]
         for c in range(3):
             x = p[i, c]
             if periods[c] > 0.0:
                 x -= periods[c] * math.floor(x / periods[c])
-            sp[q, c] = x
+            wrapped[i, c] = x
+            cell_xyz[i, c] = _cell_index(p[i, c], lo[c], inv[c], ncell[c], periods[c])
+        k = (cell_xyz[i, 0] * ncell[1] + cell_xyz[i, 1]) * ncell[2] + cell_xyz[i, 2]
+        cell_of[i] = k
+        cell_start[k + 1] += 1
+    # the counts' prefix sums, and the sweep's work (~ the sum of squared counts)
+    work = 0
+    for k in range(total):
+        m = cell_start[k + 1]
+        work += m * m
+        cell_start[k + 1] = m + cell_start[k]
+    fill = cell_start[:-1].copy()
+    cell_items = np.empty(n, np.int64)
+    # particles in cell order, wrapped positions: contiguous memory for the pair sweep
+    sp = np.empty((n, 3))
+    sr = np.empty(n)     # radius + reserve
+    for i in range(n):
+        k = cell_of[i]
+        q = fill[k]
+        fill[k] = q + 1
+        cell_items[q] = i
+        for c in range(3):
+            sp[q, c] = wrapped[i, c]
         sr[q] = extent[i]
     n0 = ncell[0]
     n1 = ncell[1]
@@ -648,10 +687,6 @@ def pair_grid(p, extent, cell, periods):
         cap[c] = 6 * (cell_start[row_lo[c + 1] * n2] - cell_start[row_lo[c] * n2]) + 256
     # in parallel where the sweep is long enough to repay waking the other threads (~ 14 checks per particle pair
     # of a cell); the chunks, and so the pairs and their order, are the same either way
-    work = 0
-    for k in range(total):
-        m = cell_start[k + 1] - cell_start[k]
-        work += m * m
     parallel = 14 * work >= PARALLEL_CHECKS
     for attempt in range(2):
         if parallel:
