@@ -266,6 +266,9 @@ def _scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, c
     ux, x_lo, x_hi, x_all = _axis_range(xi, lo[0], inv[0], n0, l0, reach)
     uy, y_lo, y_hi, y_all = _axis_range(yi, lo[1], inv[1], n1, l1, reach)
     uz, z_lo, z_hi, z_all = _axis_range(zi, lo[2], inv[2], n2, l2, reach)
+    if skip_near and not (x_all or y_all or z_all) and x_lo >= cx0 - 1 and x_hi <= cx0 + 1 and y_lo >= cy0 - 1 \
+            and y_hi <= cy0 + 1 and z_lo >= cz0 - 1 and z_hi <= cz0 + 1:
+        return n_pairs   # the ball stays within the cells next to i's: nothing beyond them to search
     reach2 = (reach * (1.0 + 1e-9)) ** 2
     for kx in range(x_lo, x_hi + 1):
         gx = _slab_gap(ux, kx, inv[0], x_all)
