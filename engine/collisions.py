@@ -8,8 +8,10 @@ Order of operations in one block [t0, t1) (t1 - t0 <= Params.collision_block, bl
    (closed-form bound of the exponential solution).
 3. Sort the particles into a cell grid (periodic where the domain is) and list the candidate pairs:
    |p_j - p_i| <= r_i + r_j + sigma_ij (minimum image). Any pair that can touch in the block is a candidate.
-4. Predict the first contact in [t0, t1) of every candidate pair (engine/contact.py), queue those found and the
-   particles' own events (eddy changes, drag refreshes) before t1 in one binary heap keyed by time.
+4. Predict the first contact in [t0, t1) of every candidate pair (engine/contact.py) whose straight relative path
+   comes within sigma plus the two paths' curvature bounds (the others cannot touch before one of them changes
+   path, and that event re-predicts them), queue those found and the particles' own events (eddy changes, drag
+   refreshes) before t1 in one binary heap keyed by time.
 5. Pop events in time order; an event is valid only if the trajectory versions (stamps) it was predicted from are
    unchanged. A collision applies the impulse; an own event draws the new eddy. Then only the particles it touched
    are re-predicted against their candidates. If a new trajectory could leave the particle's reserve, the reserve
