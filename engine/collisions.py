@@ -153,6 +153,17 @@ def _heap_pop(ht, hd, n):
 
 
 # ---------------------------------------------------------------------------- reserves
+@nb.njit(cache=True, inline="always")
+def _lag_factor(span, tau):
+    """An upper bound of span - tau (1 - e^(-span/tau)) (>= 0): how far a path relaxing with time constant tau falls
+    behind its initial velocity over span, per unit of slip. Below span/tau = 0.5 the series x²/2 - x³/6 + x⁴/24
+    (an upper bound: the next term is negative) in units of tau, one exponential fewer per particle and block."""
+    x = span / tau
+    if x < 0.5:
+        return tau * (x * x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0))))
+    return max(span + tau * math.expm1(-x), 0.0)
+
+
 @nb.njit(cache=True, _nrt=False)
 def _travel_bound(t0, v0, a, tau, i, t, w0, w1, w2, span, ballistic):
     """Upper bound of |x_i(t+s) - x_i(t) - W s| for 0 <= s <= span along i's current trajectory (re-based or not)."""
@@ -177,25 +188,10 @@ def _travel_bound(t0, v0, a, tau, i, t, w0, w1, w2, span, ballistic):
         dv2 += (v - w) ** 2
         slip2 += (ac - v) ** 2
     # x - x(t) - W s = (v - W) s + (a - v)(s - tau (1 - e^(-s/tau))), both terms monotone in s
-    lag = span + ti * math.expm1(-span / ti)
-    return math.sqrt(dv2) * span + math.sqrt(slip2) * max(lag, 0.0)
+    return math.sqrt(dv2) * span + math.sqrt(slip2) * _lag_factor(span, ti)
 
 
 # ---------------------------------------------------------------------------- the block
-@nb.njit(cache=True, inline="always")
-def _cell_index(p, lo, inv, n, period):
-    if period > 0.0:
-        q = p - period * math.floor(p / period)
-        k = int(q * inv)
-    else:
-        k = int((p - lo) * inv)
-    if k >= n:
-        k = n - 1
-    if k < 0:
-        k = 0
-    return k
-
-
 @nb.njit(cache=True)
 def _grow_pairs(pi, pj, n):
     pi2 = np.empty(2 * n + 1024, np.int64)
@@ -640,8 +636,11 @@ def pair_grid(p, extent, cell, periods):
             x = p[i, c]
             if periods[c] > 0.0:
                 x -= periods[c] * math.floor(x / periods[c])
+                k = int(x * inv[c])
+            else:
+                k = int((x - lo[c]) * inv[c])
             wrapped[i, c] = x
-            cell_xyz[i, c] = _cell_index(p[i, c], lo[c], inv[c], ncell[c], periods[c])
+            cell_xyz[i, c] = min(max(k, 0), ncell[c] - 1)
         k = (cell_xyz[i, 0] * ncell[1] + cell_xyz[i, 1]) * ncell[2] + cell_xyz[i, 2]
         cell_of[i] = k
         cell_start[k + 1] += 1
@@ -824,7 +823,7 @@ def build_block(state, phys, t0, t1, counters):
                 vel[i, c] = v
                 slip2 += (ac - v) ** 2
             # x - x(t0) - v(t0) s = (a - v(t0)) (s - tau (1 - e^(-s/tau))), monotone in s
-            lag[i] = math.sqrt(slip2) * max(span + ti * math.expm1(-span / ti), 0.0)
+            lag[i] = math.sqrt(slip2) * _lag_factor(span, ti)
         w0 += vel[i, 0]
         w1 += vel[i, 1]
         w2 += vel[i, 2]
