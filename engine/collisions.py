@@ -201,16 +201,6 @@ def _grow_pairs(pi, pj, n):
     return pi2, pj2
 
 
-@nb.njit(cache=True)
-def _wrap(c, n, periodic):
-    """Cell coordinate c in a dimension of n cells: wrapped if periodic, -1 if outside."""
-    if periodic:
-        return c % n
-    if c < 0 or c >= n:
-        return -1
-    return c
-
-
 @nb.njit(cache=True, inline="always")
 def _axis_range(x, lo, inv, n, period, reach):
     """Cells along one axis that a ball of radius ``reach`` around coordinate x can touch: (u, k_lo, k_hi, all) with
@@ -941,7 +931,6 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
 
     Returns (Block, log arrays, log length, status); status <= -3: particle -3 - status met undefined turbulence.
     """
-    n = state.t0.shape[0]
     ballistic = phys.ballistic
     periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
     lat = phys.lateral_period
@@ -960,7 +949,6 @@ def process_block(state, phys, blk, t_stop, counters, log_t, log_i, log_j, n_log
     t0 = scal[0]
     t1 = scal[1]
     d_max = scal[2]
-    r_cell = scal[3]
     w0 = scal[4]
     w1 = scal[5]
     w2 = scal[6]
