@@ -458,10 +458,11 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
                             dx = sp[qb, 0] - xa
                             dy = sp[qb, 1] - ya
                             dz = sp[qb, 2] - za
-                            if m < cap:
-                                out_i[off + m] = ia
-                                out_j[off + m] = cell_items[qb]
-                            m += dx * dx + dy * dy + dz * dz <= cut * cut
+                            if dx * dx + dy * dy + dz * dz <= cut * cut:
+                                if m < cap:
+                                    out_i[off + m] = ia
+                                    out_j[off + m] = cell_items[qb]
+                                m += 1
                 continue
             for row in range(5):
                 if row < 3:
@@ -529,8 +530,7 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
                         start = b0
                         if row == 4 and piece == 1:
                             start = qa + 1   # own cell: the particles after qa; then the next cell
-                        # without branches on the distance: each candidate is written at slot m and kept (m + 1)
-                        # only if close enough (a periodic dimension of one cell takes its minimum image)
+                        # (a periodic dimension of one cell takes its minimum image)
                         for qb in range(start, b1):
                             cut = ra + sr[qb]
                             dx = sp[qb, 0] - xa
@@ -542,10 +542,11 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
                                 dy -= l1 * math.floor(dy / l1 + 0.5)
                             if one2:
                                 dz -= l2 * math.floor(dz / l2 + 0.5)
-                            if m < cap:
-                                out_i[off + m] = ia
-                                out_j[off + m] = cell_items[qb]
-                            m += dx * dx + dy * dy + dz * dz <= cut * cut
+                            if dx * dx + dy * dy + dz * dz <= cut * cut:
+                                if m < cap:
+                                    out_i[off + m] = ia
+                                    out_j[off + m] = cell_items[qb]
+                                m += 1
     return m
 
 @nb.njit(parallel=True, cache=True)
