@@ -622,11 +622,17 @@ def pair_grid(p, extent, cell, periods):
     cell_of = np.empty(n, np.int64)
     wrapped = np.empty((n, 3))   # positions wrapped into the periodic box
     cell_start = np.zeros(total + 1, np.int64)
+    inv_per = np.zeros(3)
+    for c in range(3):
+        if periods[c] > 0.0:
+            inv_per[c] = 1.0 / periods[c]
     for i in range(n):
         for c in range(3):
             x = p[i, c]
             if periods[c] > 0.0:
-                x -= periods[c] * math.floor(x / periods[c])
+                # wrapped with a multiplication: round-off may leave x a hair outside [0, L), the cell index is
+                # clipped below
+                x -= periods[c] * math.floor(x * inv_per[c])
                 k = int(x * inv[c])
             else:
                 k = int((x - lo[c]) * inv[c])
@@ -734,6 +740,12 @@ def _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi,
     tc = np.empty(n_pairs)
     its = np.empty(n_pairs, np.int64)
     span = t_end - t_start
+    # the minimum image with a multiplication instead of a division (a bound only: an image that differs by
+    # round-off near half a period cannot matter for pairs closer than a few cells)
+    inv_per = np.zeros(3)
+    for c in range(3):
+        if periods[c] > 0.0:
+            inv_per[c] = 1.0 / periods[c]
     for q in nb.prange(n_pairs):
         i = pi[q]
         j = pj[q]
@@ -741,7 +753,9 @@ def _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi,
         dv2 = 0.0
         ddv = 0.0
         for c in range(3):
-            d = _image(p[j, c] - p[i, c], periods[c])
+            d = p[j, c] - p[i, c]
+            if periods[c] > 0.0:
+                d -= periods[c] * math.floor(d * inv_per[c] + 0.5)
             d2 += d * d
             dv = vel[j, c] - vel[i, c]
             dv2 += dv * dv
