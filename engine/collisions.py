@@ -37,12 +37,15 @@ from .motion import move_to, set_drag
 FAST_RESERVE = 2.0
 # chunks of the pair sweep (run in parallel; a fixed number, so the pairs come in the same order on any thread count)
 SWEEP_CHUNKS = 16
-# below these sizes a parallel region costs more than it saves (waking a sleeping thread took ~0.5 ms on the
-# project's 2-core virtual machine with OpenMP's passive waiting): distance checks of a pair sweep, candidate pairs
-# of a block, particles of a statistics sample
+# below these sizes a parallel region costs more than it saves (on the project's 2-core virtual machine, with
+# OpenMP's passive waiting, an empty parallel region took 17 us right after another and 35-42 us after half a
+# millisecond of serial work; the pair sweep's candidates cost 1-2 ns a check, a block's exclusion test ~30 ns a
+# pair, a sample ~25 ns a particle): distance checks of a pair sweep, candidate pairs of a block, particles of a
+# statistics sample. Measured on copper with collisions (12,800 particles, paired runs): first contacts and samples
+# in parallel from 2,000 pairs and 4,000 particles took 0.92-0.97 of the time with the earlier 10,000 and 100,000.
 PARALLEL_CHECKS = 200_000
-PARALLEL_PAIRS = 10_000
-PARALLEL_SAMPLE = 100_000
+PARALLEL_PAIRS = 2_000
+PARALLEL_SAMPLE = 4_000
 
 # counters
 (C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
