@@ -778,6 +778,67 @@ def _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi,
     return tc, its
 
 
+PATH_CHUNKS = 16   # fixed chunks of the particles for the block's first pass (sums independent of the threads)
+
+
+@nb.njit(parallel=True, cache=True)
+def _paths_at(t0, x0, v0, a, tau, ballistic, t, span):
+    """Every trajectory at the block start t, in parallel: (p, vel, lag, vsum), see _paths_at_body."""
+    return _paths_at_body(t0, x0, v0, a, tau, ballistic, t, span)
+
+
+@nb.njit(cache=True)
+def _paths_at_serial(t0, x0, v0, a, tau, ballistic, t, span):
+    """As _paths_at on the calling thread (the same chunks, the same sums)."""
+    return _paths_at_body(t0, x0, v0, a, tau, ballistic, t, span)
+
+
+@nb.njit(cache=True, inline="always")
+def _paths_at_body(t0, x0, v0, a, tau, ballistic, t, span):
+    """Positions p and velocities vel (N, 3) at t (the formulas of engine/motion.py), lag (N,): the bound of
+    |x_i(t + s) - p_i - v_i s| over 0 <= s <= span (the curvature of the path), and vsum (PATH_CHUNKS, 3): the
+    velocities summed over fixed chunks of the particles."""
+    n = t0.shape[0]
+    p = np.empty((n, 3))
+    vel = np.empty((n, 3))
+    lag = np.empty(n)
+    vsum = np.zeros((PATH_CHUNKS, 3))
+    for ch in nb.prange(PATH_CHUNKS):
+        u0 = 0.0
+        u1 = 0.0
+        u2 = 0.0
+        for i in range(ch * n // PATH_CHUNKS, (ch + 1) * n // PATH_CHUNKS):
+            s = t - t0[i]
+            slip2 = 0.0
+            if ballistic:
+                acc2 = 0.0
+                for c in range(3):
+                    ac = a[i, c]
+                    p[i, c] = x0[i, c] + v0[i, c] * s + 0.5 * ac * s * s
+                    vel[i, c] = v0[i, c] + ac * s
+                    acc2 += ac * ac
+                lag[i] = 0.5 * math.sqrt(acc2) * span * span
+            else:
+                ti = tau[i]
+                em1 = -math.expm1(-s / ti)
+                for c in range(3):
+                    ac = a[i, c]
+                    b = v0[i, c] - ac
+                    p[i, c] = x0[i, c] + ac * s + b * ti * em1
+                    v = ac + b * (1.0 - em1)
+                    vel[i, c] = v
+                    slip2 += (ac - v) ** 2
+                # x - x(t) - v(t) s = (a - v(t)) (s - tau (1 - e^(-s/tau))), monotone in s
+                lag[i] = math.sqrt(slip2) * _lag_factor(span, ti)
+            u0 += vel[i, 0]
+            u1 += vel[i, 1]
+            u2 += vel[i, 2]
+        vsum[ch, 0] = u0
+        vsum[ch, 1] = u1
+        vsum[ch, 2] = u2
+    return p, vel, lag, vsum
+
+
 @nb.njit(cache=True)
 def build_block(state, phys, t0, t1, counters):
     """Steps 1-4 of a block [t0, t1): reserves, candidate pairs, first predictions and own events queued.
@@ -802,39 +863,18 @@ def build_block(state, phys, t0, t1, counters):
     # positions and velocities at t0, and per particle two bounds over the block, in one pass (the transcendental
     # functions are shared): lag, the bound of |x_i(t) - p_i - v_i(t0) (t - t0)| (the curvature of the path), and
     # the reserve, the bound of |x_i(t) - p_i - W (t - t0)| with W the mean velocity (see _travel_bound)
-    p = np.empty((n, 3))
-    vel = np.empty((n, 3))
     span = t1 - t0
-    lag = np.empty(n)
+    if n >= PARALLEL_SAMPLE:
+        p, vel, lag, vsum = _paths_at(s_t0, s_x0, s_v0, s_a, s_tau, ballistic, t0, span)
+    else:
+        p, vel, lag, vsum = _paths_at_serial(s_t0, s_x0, s_v0, s_a, s_tau, ballistic, t0, span)
     w0 = 0.0
     w1 = 0.0
     w2 = 0.0
-    for i in range(n):
-        s = t0 - s_t0[i]
-        slip2 = 0.0
-        if ballistic:
-            acc2 = 0.0
-            for c in range(3):
-                ac = s_a[i, c]
-                p[i, c] = s_x0[i, c] + s_v0[i, c] * s + 0.5 * ac * s * s
-                vel[i, c] = s_v0[i, c] + ac * s
-                acc2 += ac * ac
-            lag[i] = 0.5 * math.sqrt(acc2) * span * span
-        else:
-            ti = s_tau[i]
-            em1 = -math.expm1(-s / ti)
-            for c in range(3):
-                ac = s_a[i, c]
-                b = s_v0[i, c] - ac
-                p[i, c] = s_x0[i, c] + ac * s + b * ti * em1
-                v = ac + b * (1.0 - em1)
-                vel[i, c] = v
-                slip2 += (ac - v) ** 2
-            # x - x(t0) - v(t0) s = (a - v(t0)) (s - tau (1 - e^(-s/tau))), monotone in s
-            lag[i] = math.sqrt(slip2) * _lag_factor(span, ti)
-        w0 += vel[i, 0]
-        w1 += vel[i, 1]
-        w2 += vel[i, 2]
+    for c in range(vsum.shape[0]):   # the chunks' sums in a fixed order: the same W on any number of threads
+        w0 += vsum[c, 0]
+        w1 += vsum[c, 1]
+        w2 += vsum[c, 2]
     w0 /= n
     w1 /= n
     w2 /= n
