@@ -1,9 +1,11 @@
 """Four-way coupling: exact hard-sphere collisions, processed in exact time order with the particles' own events.
 
-Order of operations in one block [t0, t1) (t1 - t0 <= Params.collision_block, blocks end on sample times):
+Order of operations in one block [t0, t1) (t1 - t0 <= Params.collision_block; a block may span sample times: its
+events are processed up to each sample time, the sample is taken, and the block goes on):
 
-1. Evaluate every trajectory at t0 (positions p, velocities) and the block frame velocity W (the mean velocity:
-   collisions depend only on relative motion, and the puff as a whole rises at several m/s).
+1. Evaluate every trajectory at t0 (positions p, velocities; in parallel over fixed chunks of the particles) and the
+   block frame velocity W (the mean velocity: collisions depend only on relative motion, and the puff as a whole
+   rises at several m/s).
 2. Give each particle a reserve r_i >= max |x_i(t) - p_i - W (t - t0)| over the block along its current trajectory
    (closed-form bound of the exponential solution).
 3. Sort the particles into a cell grid (periodic where the domain is) and list the candidate pairs:
