@@ -181,10 +181,11 @@ def test_advance_takes_the_sample_at_its_end_time(t_end, dt):
 
 def test_collisions_do_not_depend_on_the_number_of_threads():
     """A dense colliding puff (15,625 particles of 87 um on a lattice with 10 % gaps, homogeneous turbulence, Stokes
-    drag, periodic box) on one thread and on every available thread: the same collision log bit for bit. Dense
-    enough that the blocks take the parallel paths (about 27,000 candidate pairs a block, far above PARALLEL_PAIRS,
-    and a pair sweep above PARALLEL_CHECKS): the sweep runs in a fixed number of chunks and the contact searches in a
-    parallel loop, both with results in a fixed order, so the event sequence must not change with the threads."""
+    drag, periodic box) on one thread and on every available thread: the same collision log and statistics bit for
+    bit. Dense enough that the blocks take the parallel paths (about 27,000 candidate pairs a block, far above
+    PARALLEL_PAIRS, and a pair sweep above PARALLEL_CHECKS; more particles than PARALLEL_SAMPLE for the block's
+    first pass and the samples): the sweep and the first pass run in fixed chunks and the contact searches in a
+    parallel loop, all with results in a fixed order, so the event sequence must not change with the threads."""
     import numba
 
     most = numba.config.NUMBA_NUM_THREADS
@@ -199,7 +200,7 @@ def test_collisions_do_not_depend_on_the_number_of_threads():
                     homogeneous_variance_lateral=0.01, homogeneous_variance_streamwise=0.01,
                     homogeneous_eddy_lifetime=1e-3, lateral_period=25 * spacing, vertical_period=25 * spacing,
                     stations=(), lag_window=0.0)
-    logs = []
+    logs, stats = [], []
     for threads in (1, most):
         numba.set_num_threads(threads)
         try:
@@ -208,5 +209,7 @@ def test_collisions_do_not_depend_on_the_number_of_threads():
         finally:
             numba.set_num_threads(1)
         logs.append(sim.collision_log())
+        stats.append(sim.statistics())
     assert len(logs[0]) > 10000
     np.testing.assert_array_equal(logs[0], logs[1])
+    assert_same_statistics(stats[0], stats[1])
