@@ -41,9 +41,9 @@ FAST_RESERVE = 2.0
 SWEEP_CHUNKS = 16
 # below these sizes a parallel region costs more than it saves (on the project's 2-core virtual machine, with
 # OpenMP's passive waiting, an empty parallel region took 17 us right after another and 35-42 us after half a
-# millisecond of serial work; the pair sweep's candidates cost 1-2 ns a check, a block's exclusion test ~30 ns a
-# pair, a sample ~25 ns a particle): distance checks of a pair sweep, candidate pairs of a block, particles of a
-# statistics sample. Measured on copper with collisions (12,800 particles, paired runs): first contacts and samples
+# millisecond of serial work; the pair sweep costs ~4 ns a distance check with its loops, a block's exclusion test
+# ~30 ns a pair, a sample ~25 ns a particle): distance checks of a pair sweep, candidate pairs of a block, particles
+# of a statistics sample (and of a block's first pass, about as costly a particle). Measured on copper with collisions (12,800 particles, paired runs): first contacts and samples
 # in parallel from 2,000 pairs and 4,000 particles took 0.92-0.97 of the time with the earlier 10,000 and 100,000.
 PARALLEL_CHECKS = 200_000
 PARALLEL_PAIRS = 2_000
@@ -582,6 +582,16 @@ def _sweep_chunks_body(row_lo, sp, sr, cell_start, cell_items, ncell, per, one, 
     return out_i, out_j, counts
 
 
+@nb.njit(cache=True, inline="always")
+def _inverse_periods(periods):
+    """1 / period for each periodic dimension (0 where open): wraps and images by multiplication."""
+    inv_per = np.zeros(3)
+    for c in range(3):
+        if periods[c] > 0.0:
+            inv_per[c] = 1.0 / periods[c]
+    return inv_per
+
+
 @nb.njit(cache=True)
 def pair_grid(p, extent, cell, periods):
     """All pairs (i, j) with |p_j - p_i| <= extent_i + extent_j (minimum image), found with a cell grid.
@@ -627,10 +637,7 @@ def pair_grid(p, extent, cell, periods):
     cell_of = np.empty(n, np.int64)
     wrapped = np.empty((n, 3))   # positions wrapped into the periodic box
     cell_start = np.zeros(total + 1, np.int64)
-    inv_per = np.zeros(3)
-    for c in range(3):
-        if periods[c] > 0.0:
-            inv_per[c] = 1.0 / periods[c]
+    inv_per = _inverse_periods(periods)
     for i in range(n):
         for c in range(3):
             x = p[i, c]
@@ -747,10 +754,7 @@ def _first_contacts_body(t0, x0, v0, a, tau, diameter, ballistic, lat, vert, pi,
     span = t_end - t_start
     # the minimum image with a multiplication instead of a division (a bound only: an image that differs by
     # round-off near half a period cannot matter for pairs closer than a few cells)
-    inv_per = np.zeros(3)
-    for c in range(3):
-        if periods[c] > 0.0:
-            inv_per[c] = 1.0 / periods[c]
+    inv_per = _inverse_periods(periods)
     for q in nb.prange(n_pairs):
         i = pi[q]
         j = pj[q]
