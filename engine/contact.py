@@ -22,6 +22,9 @@ import math
 
 import numba as nb
 
+from .motion import path_weights
+from .neighbours import minimum_image
+
 # contact is declared when the gap is below GAP_TOLERANCE * sigma. Near the root the safe steps converge like
 # Newton's method, so a tight tolerance costs one or two more steps; where round-off of positions (of order 1 m in
 # double precision) exceeds it, the step that crosses the root sees f < 0 while approaching and stops there.
@@ -29,32 +32,16 @@ GAP_TOLERANCE = 1e-14
 MAX_ITERATIONS = 100000
 
 
-@nb.njit(cache=True, inline="always")
-def _image(d, period):
-    if period > 0.0:
-        return d - period * math.floor(d / period + 0.5)
-    return d
-
-
 @nb.njit(cache=True, _nrt=False)
 def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_period):
     """Pieces of the overlap function of pair (i, j) at time t: (|Dx|², Dx.Dv, |Dv|², |Da|², |b_i|², |b_j|², E_i, E_j).
 
-    Plain arrays in (not the State tuple): these kernels run in the innermost loops, and a call that carries the
-    whole State costs more than the arithmetic.
+    Dx = x_j - x_i (minimum image), Dv = v_j - v_i; relaxation: Da the difference of the terminal velocities, b the
+    initial slips v0 - a and E the decay factors e^(-s/tau) at t; ballistic: Da the difference of the accelerations,
+    b = 0, E = 1. Plain arrays in (not the State tuple): these kernels run in the innermost loops.
     """
-    si = t - t0[i]
-    sj = t - t0[j]
-    if ballistic:
-        ei = 1.0
-        ej = 1.0
-        emi = 0.0
-        emj = 0.0
-    else:
-        emi = -math.expm1(-si / tau[i])
-        emj = -math.expm1(-sj / tau[j])
-        ei = 1.0 - emi
-        ej = 1.0 - emj
+    wai, wbi, wci, wdi = path_weights(t - t0[i], tau[i], ballistic)
+    waj, wbj, wcj, wdj = path_weights(t - t0[j], tau[j], ballistic)
     dx2 = 0.0
     dxdv = 0.0
     dv2 = 0.0
@@ -62,40 +49,24 @@ def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_
     bi2 = 0.0
     bj2 = 0.0
     for c in range(3):
-        x0i = x0[i, c]
-        v0i = v0[i, c]
         ai = a[i, c]
-        x0j = x0[j, c]
-        v0j = v0[j, c]
         aj = a[j, c]
-        if ballistic:
-            xi = x0i + v0i * si + 0.5 * ai * si * si
-            vi = v0i + ai * si
-            xj = x0j + v0j * sj + 0.5 * aj * sj * sj
-            vj = v0j + aj * sj
-            dacc = aj - ai
-            da2 += dacc * dacc
-        else:
-            bi = v0i - ai
-            bj = v0j - aj
-            xi = x0i + ai * si + bi * tau[i] * emi
-            vi = ai + bi * ei
-            xj = x0j + aj * sj + bj * tau[j] * emj
-            vj = aj + bj * ej
-            da = aj - ai
-            da2 += da * da
-            bi2 += bi * bi
-            bj2 += bj * bj
-        d = xj - xi
-        if c == 1:
-            d = _image(d, vertical_period)
-        else:
-            d = _image(d, lateral_period)
-        dv = vj - vi
+        v0i = v0[i, c]
+        v0j = v0[j, c]
+        d = (x0[j, c] + waj * aj + wbj * v0j) - (x0[i, c] + wai * ai + wbi * v0i)
+        d = minimum_image(d, vertical_period if c == 1 else lateral_period)
+        dv = (wcj * aj + wdj * v0j) - (wci * ai + wdi * v0i)
+        dacc = aj - ai
         dx2 += d * d
         dxdv += d * dv
         dv2 += dv * dv
-    return dx2, dxdv, dv2, da2, bi2, bj2, ei, ej
+        da2 += dacc * dacc
+        if not ballistic:
+            bi2 += (v0i - ai) ** 2
+            bj2 += (v0j - aj) ** 2
+    if ballistic:
+        return dx2, dxdv, dv2, da2, 0.0, 0.0, 1.0, 1.0
+    return dx2, dxdv, dv2, da2, bi2, bj2, wdi, wdj
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -162,12 +133,71 @@ def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, 
     return t, -1   # not decided within MAX_ITERATIONS: no contact before t; the caller resumes the search there
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, _nrt=False)
+def relative_motion_is_straight(a, tau, i, j, ballistic):
+    """Whether the relative path of i and j is a straight line in some time variable: the same acceleration
+    (ballistic), or the same tau and the same terminal velocity (relaxation: then Dx(t) = Dx + Dv tau (1 - e^(-s/tau)))."""
+    if not ballistic and tau[i] != tau[j]:
+        return False
+    return a[i, 0] == a[j, 0] and a[i, 1] == a[j, 1] and a[i, 2] == a[j, 2]
+
+
+@nb.njit(cache=True, _nrt=False)
+def straight_contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period,
+                          vertical_period):
+    """contact_time for a pair whose relative motion is straight (see :func:`relative_motion_is_straight`), in closed
+    form: with Dx, Dv at t_start, |Dx + Dv y|² = sigma² is a quadratic in y, its smaller root y* is taken in the stable
+    form y* = (|Dx|² - sigma²) / (-Dx.Dv + sqrt((Dx.Dv)² - |Dv|² (|Dx|² - sigma²))), and the time follows from y:
+    h = y (ballistic) or h = -tau ln(1 - y/tau) (relaxation; no contact where y* >= tau, the path's whole length).
+    Touching pairs follow contact_time's rules (a straight relative path that is not approaching never returns).
+    Returns (time, 0) like contact_time.
+    """
+    sigma = 0.5 * (diameter[i] + diameter[j])
+    sigma2 = sigma * sigma
+    scale = abs(x0[i, 0]) + abs(x0[i, 1]) + abs(x0[i, 2]) + abs(x0[j, 0]) + abs(x0[j, 1]) + abs(x0[j, 2])
+    f_tol = max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
+    dx2, dxdv, dv2, _, _, _, _, _ = pair_state(t0, x0, v0, a, tau, i, j, t_start, ballistic, lateral_period,
+                                               vertical_period)
+    f = dx2 - sigma2
+    if not dxdv < 0.0:
+        return math.inf, 0     # receding or at rest relative to each other: a straight path never closes in
+    if f <= f_tol:
+        return t_start, 0      # touching and approaching: contact now
+    disc = dxdv * dxdv - dv2 * f
+    if disc < 0.0:
+        return math.inf, 0     # the line passes further than sigma
+    y = f / (math.sqrt(disc) - dxdv)
+    if ballistic:
+        h = y
+    else:
+        ti = tau[i]
+        if not y < ti:
+            return math.inf, 0
+        h = -ti * math.log1p(-y / ti)
+    t = t_start + h
+    if not t < t_end:
+        return math.inf, 0
+    return t, 0
+
+
+@nb.njit(cache=True, _nrt=False)
+def predict_contact(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period, vertical_period,
+                    closed_form):
+    """The first contact of i and j in [t_start, t_end) (see contact_time): in closed form where the relative motion
+    is straight and ``closed_form`` is on (Params.contact_solver = "auto"), by the safe root search otherwise."""
+    if closed_form and relative_motion_is_straight(a, tau, i, j, ballistic):
+        return straight_contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period,
+                                     vertical_period)
+    return contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period,
+                        vertical_period)
+
+
+@nb.njit(cache=True)
 def _line_of_centres(x0, i, j, lateral_period, vertical_period):
     """The unit vector from i to j (minimum image), both based at the same time."""
-    d0 = _image(x0[j, 0] - x0[i, 0], lateral_period)
-    d1 = _image(x0[j, 1] - x0[i, 1], vertical_period)
-    d2 = _image(x0[j, 2] - x0[i, 2], lateral_period)
+    d0 = minimum_image(x0[j, 0] - x0[i, 0], lateral_period)
+    d1 = minimum_image(x0[j, 1] - x0[i, 1], vertical_period)
+    d2 = minimum_image(x0[j, 2] - x0[i, 2], lateral_period)
     norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     return d0 / norm, d1 / norm, d2 / norm
 

@@ -1,5 +1,5 @@
-"""Particle motion between events: the exact solution of the paper's eq. 1 with the fluid velocity seen and the drag
-factor f held fixed over the interval.
+"""Particle motion between events: the exact solution of the drag equation with the fluid velocity seen and the drag
+factor held fixed over the interval (the paper's eq. 1 and 2).
 
     du_p/dt = (u - u_p)/tau - g (1 - rho/rho_p) y_hat,     tau = rho_p d² / (18 mu f),   f = 1 + 0.15 Re_p^0.687
 
@@ -8,11 +8,18 @@ With a = u - g (1 - rho/rho_p) tau y_hat (the terminal velocity of the interval)
     u_p(t) = a + (u_p0 - a) e^(-s/tau)
     x(t)   = x0 + a s + (u_p0 - a) tau (1 - e^(-s/tau))
 
-This is exact and unconditionally stable for any s/tau; (1 - e^(-s/tau)) is evaluated as -expm1(-s/tau) so that short
-intervals keep full precision. (The paper's eq. 3 writes x0 + u_p(t) t instead, which agrees only to first order in
-s/tau; the engine uses the exact integral everywhere, collision prediction included.)
+This is exact and unconditionally stable for any s/tau. The paper's eq. 3 writes the position as x0 + u_p(t) t, which
+agrees with it only to first order in s/tau; the engine uses the exact integral everywhere, collision prediction
+included (the paper's stepped detection, an option, uses eq. 3 on purpose).
 
 With drag = "none" the motion is ballistic: x(t) = x0 + u_p0 s + acc s²/2, and ``a`` holds the acceleration.
+
+Both laws are linear in (a, u_p0), so every trajectory in the engine is evaluated by one formula,
+
+    x = x0 + A a + B u_p0,    u_p = C a + D u_p0,
+
+with the four weights of :func:`path_weights` (one exponential per particle, shared by the three components).
+(1 - e^(-s/tau)) is evaluated as -expm1(-s/tau), so that short intervals keep full precision.
 
 Drag modes: 0 = Schiller-Naumann, 1 = Stokes (f = 1), 2 = none.
 """
@@ -25,7 +32,7 @@ import numpy as np
 DRAG_MODE = {"schiller-naumann": 0, "stokes": 1, "none": 2}
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def drag_factor(mode, reynolds):
     """f(Re_p): Schiller-Naumann 1 + 0.15 Re^0.687, or 1 for Stokes drag."""
     if mode == 0:
@@ -33,43 +40,23 @@ def drag_factor(mode, reynolds):
     return 1.0
 
 
-@nb.njit(cache=True, inline="always")
-def point(x0, v0, a, tau, ballistic, s):
-    """Position and velocity of one component after time ``s`` along the current trajectory."""
-    if ballistic:
-        return x0 + v0 * s + 0.5 * a * s * s, v0 + a * s
-    em1 = -math.expm1(-s / tau)
-    return x0 + a * s + (v0 - a) * tau * em1, a + (v0 - a) * (1.0 - em1)
+@nb.njit(cache=True)
+def path_weights(s, tau, ballistic):
+    """The weights (A, B, C, D) of x = x0 + A a + B v0 and v = C a + D v0 after time ``s`` (s) on one trajectory.
 
-
-@nb.njit(cache=True, _nrt=False)
-def trajectory_point(t0, x0, v0, a, tau, i, t, ballistic, out_x, out_v):
-    """Write particle ``i``'s position and velocity at time ``t`` into ``out_x``, ``out_v`` (length 3).
-
-    Takes the State's arrays, not the State: evaluated for every particle at every sample, the call must stay cheap.
+    Relaxation with time constant ``tau`` (s): A = s - tau E, B = tau E, C = E, D = 1 - E with E = 1 - e^(-s/tau);
+    ballistic (``a`` the acceleration): A = s²/2, B = s, C = s, D = 1.
     """
-    s = t - t0[i]
     if ballistic:
-        for c in range(3):
-            ac = a[i, c]
-            vc = v0[i, c]
-            out_x[c] = x0[i, c] + vc * s + 0.5 * ac * s * s
-            out_v[c] = vc + ac * s
-        return
-    ti = tau[i]
-    em1 = -math.expm1(-s / ti)   # one exponential serves the three components
-    decay = 1.0 - em1
-    for c in range(3):
-        ac = a[i, c]
-        b = v0[i, c] - ac
-        out_x[c] = x0[i, c] + ac * s + b * ti * em1
-        out_v[c] = ac + b * decay
+        return 0.5 * s * s, s, s, 1.0
+    return weights_from_decay(s, tau, -math.expm1(-s / tau))
 
 
 @nb.njit(cache=True)
-def position_velocity(state, i, t, ballistic, out_x, out_v):
-    """Particle ``i``'s position and velocity at time ``t`` (see :func:`trajectory_point`)."""
-    trajectory_point(state.t0, state.x0, state.v0, state.a, state.tau, i, t, ballistic, out_x, out_v)
+def weights_from_decay(s, tau, em1):
+    """The relaxation weights of :func:`path_weights` from em1 = 1 - e^(-s/tau) computed elsewhere."""
+    b = tau * em1
+    return s - b, b, em1, 1.0 - em1
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -78,21 +65,12 @@ def move_to(state, i, t, ballistic):
     s = t - state.t0[i]
     if s == 0.0:
         return
-    if ballistic:
-        for c in range(3):
-            a = state.a[i, c]
-            v0 = state.v0[i, c]
-            state.x0[i, c] += v0 * s + 0.5 * a * s * s
-            state.v0[i, c] = v0 + a * s
-    else:
-        tau = state.tau[i]
-        em1 = -math.expm1(-s / tau)
-        decay = 1.0 - em1
-        for c in range(3):
-            a = state.a[i, c]
-            b = state.v0[i, c] - a
-            state.x0[i, c] += a * s + b * tau * em1
-            state.v0[i, c] = a + b * decay
+    wa, wb, wc, wd = path_weights(s, state.tau[i], ballistic)
+    for c in range(3):
+        a = state.a[i, c]
+        v0 = state.v0[i, c]
+        state.x0[i, c] += wa * a + wb * v0
+        state.v0[i, c] = wc * a + wd * v0
     state.t0[i] = t
 
 

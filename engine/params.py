@@ -24,6 +24,7 @@ def _calibrated(name: str, fallback: float) -> float:
 
 
 DRAG_LAWS = ("schiller-naumann", "stokes", "none")
+CONTACT_SOLVERS = ("auto", "root-search")
 TURBULENCE_MODELS = ("decaying", "homogeneous")
 
 
@@ -59,6 +60,9 @@ class Params:
             most every t_c instead of ever more frequent ones (hard spheres pressed together collide without end).
             Costs energy ~ m* (A t_c)² / 8 per such collision; never acts when nothing presses (A <= 0, e.g. no
             drag and equal accelerations). 0 = off (pure hard spheres).
+        contact_solver: "auto" (contact times in closed form wherever a pair's relative motion is straight: the same
+            acceleration without drag, or the same tau and terminal velocity with drag; the safe root search where it
+            is curved) or "root-search" (the root search for every pair; the same contacts, for checks).
         collision_block: s, the longest time window over which candidate pairs are found at once (the engine adapts
             the window to the work below this; a speed setting: results do not depend on it beyond round-off).
         record_collisions: keep a log (time, i, j) of every collision.
@@ -99,6 +103,7 @@ class Params:
     rotation: bool = True
     inelastic_threshold: float = 1e-7
     contact_duration: float = 1e-5
+    contact_solver: str = "auto"
     collision_block: float = 4e-3
     # --- observation
     sample_interval: float = 1e-3
@@ -144,6 +149,7 @@ class Params:
         finite("fluid_kinematic_viscosity", 0.0, lo_open=True)
         finite("mean_flow")
         need(self.drag in DRAG_LAWS, "drag", f"one of {DRAG_LAWS}")
+        need(self.contact_solver in CONTACT_SOLVERS, "contact_solver", f"one of {CONTACT_SOLVERS}")
         need(self.turbulence_model in TURBULENCE_MODELS, "turbulence_model", f"one of {TURBULENCE_MODELS}")
         for flag in ("turbulence", "collisions", "record_collisions", "eddy_crossing", "rotation"):
             need(isinstance(getattr(self, flag), bool), flag, "True or False")

@@ -20,7 +20,7 @@ _S11 = np.uint64(11)
 _TWO53 = 1.0 / 9007199254740992.0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def splitmix64(x):
     z = x + _GOLDEN
     z = (z ^ (z >> _S30)) * _M1
@@ -34,7 +34,7 @@ def particle_key(seed, particle):
     return splitmix64(splitmix64(np.uint64(seed)) ^ splitmix64(np.uint64(particle) + _GOLDEN))
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def uniform(key, counter):
     """A double in (0, 1) from the stream ``key`` at position ``counter``."""
     return ((splitmix64(key ^ splitmix64(np.uint64(counter))) >> _S11) + 0.5) * _TWO53

@@ -23,20 +23,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .kernels import run_independent, start_particles
+from .events import start_particles
+from .independent import run_independent
 from .params import Params
+from .sampling import Observations, evaluate_all, sample_buffers
 from .state import new_state, physics_from
 from .stats import NQ, derived
-
-
-class Observations(NamedTuple):
-    times: np.ndarray        # (K,) s
-    moments: np.ndarray      # (K, S, NQ)
-    collisions: np.ndarray   # (K,) int64, total collisions up to t_k
-    station_y: np.ndarray    # (n_st,) m
-    station_k: np.ndarray    # (n_st,) int64, sample index of t_s, -1 until reached
-    uref: np.ndarray         # (n_st, N, 2) m/s, lateral velocities at t_s
-    r11: np.ndarray          # (n_st, L, S), sums of u(t_s + l dt) . u(t_s)
 
 
 class Snapshot(NamedTuple):
@@ -103,6 +95,7 @@ class Simulation:
             station_k=np.full(n_st, -1, np.int64),
             uref=np.zeros((n_st, n, 2)), r11=np.zeros((n_st, n_lag, n_species)),
         )
+        self._buffers = sample_buffers(n, n_species, n_st)
         self._collider = None
         bad = start_particles(state, self._phys)
         if bad >= 0:
@@ -183,11 +176,15 @@ class Simulation:
         k_last = int(math.floor(t_end / dt * (1.0 + 1e-12)))
         self._reserve(k_last + 1)
         if self._collider is None:
-            k, bad = run_independent(self._state, self._phys, self._obs, self._k_next, k_last + 1, t_end, dt)
+            k, bad = run_independent(self._state, self._phys, self._obs, self._buffers, self._k_next, k_last + 1,
+                                     t_end, dt)
             if bad >= 0:
                 raise RuntimeError(self._undefined_turbulence(bad))
         else:
-            k = self._collider.run(self._k_next, k_last + 1, t_end)
+            k, bad = self._collider.run(self._state, self._phys, self._obs, self._buffers, self._k_next, k_last + 1,
+                                        self._time, t_end, dt)
+            if bad >= 0:
+                raise RuntimeError(self._undefined_turbulence(bad))
         self._k_next = k
         self._time = t_end
         return self
@@ -213,7 +210,6 @@ class Simulation:
     # ------------------------------------------------------------------ observing
     def snapshot(self) -> Snapshot:
         """Read-only copies of the particles at the current time (positions unwrapped)."""
-        from .kernels_snapshot import evaluate_all
         x, v = evaluate_all(self._state, self._phys, self._time)
         x += self._origin
         s = self._state

@@ -53,6 +53,7 @@ class Physics(NamedTuple):
     lateral_period: float   # 0: unbounded
     vertical_period: float  # 0: unbounded
     record: bool
+    closed_form: bool       # contact times in closed form where relative motion is straight
     origin_y: float         # m, height of the engine's frame origin (positions are stored relative to the release)
 
 
@@ -73,6 +74,7 @@ def physics_from(params, origin_y: float = 0.0) -> Physics:
         lateral_period=float(params.lateral_period or 0.0),
         vertical_period=float(params.vertical_period or 0.0),
         record=bool(params.record_collisions),
+        closed_form=params.contact_solver == "auto",
         origin_y=float(origin_y),
     )
 

@@ -2,7 +2,7 @@
 
     collisions   the full copper scene with collisions: cold (fresh process, empty numba cache) and warm, with the
                  same scene without collisions measured in the same run as the baseline; events per second by type.
-    neighbours   the neighbour search alone on the same points: the engine's cell grid (engine.collisions.pair_grid)
+    neighbours   the neighbour search alone on the same points: the engine's cell grid (engine.neighbours.pairs_within)
                  against scipy's cKDTree and freud's AABBQuery, build plus pair query, with the pair counts checked
                  against each other.
     scaling      time per simulated second from 10^3 to 10^6 particles (copper release, collisions on).
@@ -109,7 +109,7 @@ def section_neighbours(cfg) -> SectionResult:
     """The engine's cell grid against cKDTree and freud: all pairs within a cutoff on the same points."""
     from scipy.spatial import cKDTree
 
-    from engine.collisions import pair_grid
+    from engine.neighbours import pairs_within
 
     try:
         import freud
@@ -131,8 +131,7 @@ def section_neighbours(cfg) -> SectionResult:
         extent = np.full(n, cutoff / 2)
 
         def ours():
-            out = pair_grid(w, extent, cutoff, periods)
-            return out[2]
+            return len(pairs_within(w, extent, periods)[0])
 
         def kdtree():
             tree = cKDTree(w, boxsize=[width, height * 4, width])

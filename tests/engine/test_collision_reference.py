@@ -202,7 +202,7 @@ def test_engine_log_matches_brute_force(name):
     t_eng = time.perf_counter() - t0
     got, want = sim.collision_log(), bf.log_array()
     rep = compare_logs(got, want)
-    counters = sim._collider.counter_dict()
+    counters = sim.counters
     print(f"\n[reference {name}] N = {len(d)}, t_end = {t_end:g} s: engine {len(got)} / reference {len(want)} "
           f"collisions, {rep['compared']} identical in order, max relative time difference {rep['max_rel']:.2e} "
           f"({rep['n_outside']} outside 1e-9), eddy changes (reference) {int(bf.n_eddy.sum() - len(d)) if params.turbulence else 0}, "

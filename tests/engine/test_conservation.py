@@ -175,7 +175,7 @@ def test_energy_drift_over_1e5_collisions():
     while collisions < 100_000:
         t += 2e-3
         sim.advance(t)
-        collisions = sim._collider.counter_dict()["collisions"]
+        collisions = sim.counters["collisions"]
         assert t < 0.2, f"only {collisions} collisions by t = {t} s"
     wall = time.perf_counter() - t0
     snap = sim.snapshot()
@@ -187,7 +187,7 @@ def test_energy_drift_over_1e5_collisions():
     closest = min_pair_distance_ratio(snap.position, d, box, box)
     print(f"\n[energy drift] {collisions} collisions in {t:.3f} s simulated, {wall:.1f} s wall: dE/E = {drift:.3e}, "
           f"|dP|/sum m|v| = {dp:.2e}, rotational share {rot / en:.3f}, min |dx|/sigma = {closest:.12f}, "
-          f"counters {sim._collider.counter_dict()}")
+          f"counters {sim.counters}")
     assert abs(drift) < 1e-10, f"energy drifted by {drift:.3e} over {collisions} collisions"
     assert dp < 1e-12, f"momentum drifted by {dp:.3e}"
     assert rot > 0.05 * en, "rough collisions must have moved energy into rotation"

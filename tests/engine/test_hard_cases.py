@@ -50,7 +50,7 @@ _CHILD = textwrap.dedent("""
     t0 = time.perf_counter()
     for t in job["steps"]:
         sim.advance(t)
-        c = sim._collider.counter_dict() if sim._collider is not None else {}
+        c = sim.counters
         print(json.dumps({"t": t, "wall": time.perf_counter() - t0, "counters": c}), flush=True)
     s = sim.snapshot()
     log = sim.collision_log()

@@ -1,4 +1,4 @@
-"""The engine's cell-grid pair search (engine.collisions.pair_grid) against all pairs checked by numpy.
+"""The engine's cell-grid pair search (engine.neighbours) against all pairs checked by numpy.
 
 Reference: every pair (i < j) with |minimum image of p_j - p_i| <= extent_i + extent_j, from the full distance matrix.
 Cases: random points and extents in boxes that are periodic in none, some or all dimensions, with periods of one
@@ -10,7 +10,21 @@ Exact comparison of the pair sets: a pair search is right or wrong, there is no 
 import numpy as np
 import pytest
 
-from engine.collisions import pair_grid
+from engine.neighbours import build_grid, new_grid, pairs_within, scan_far_into, sweep
+
+
+def pair_grid(p, extent, cell, periods):
+    """The grid of engine.neighbours over p, and its sweep: (pi, pj, n, grid)."""
+    g = new_grid(len(p))
+    build_grid(g, np.asarray(p, float), np.asarray(extent, float), float(cell), np.asarray(periods, float))
+    cap = 1
+    while True:
+        pi = np.zeros(cap, np.int64)
+        pj = np.zeros(cap, np.int64)
+        n = sweep(g, pi, pj, cap)
+        if n <= cap:
+            return pi, pj, n, g
+        cap = n   # the sweep reports the room it needed: again with exactly that much
 
 
 def all_pairs(p, extent, periods):
@@ -47,7 +61,7 @@ def test_pair_grid_finds_exactly_the_close_pairs(seed):
             p += rng.integers(-3, 4, 3) * box          # images of the box: the grid must wrap them
         extent = rng.uniform(0.01, 0.15, n) * side / rng.choice([1, 2, 5, 10])
         cell = 2 * extent.max() * rng.uniform(1.0, 1.5)
-        ncell = pair_grid(p, extent, cell, periods)[3]
+        ncell = pair_grid(p, extent, cell, periods)[3].ncell
         got = grid_pairs(p, extent, cell, periods)
         want = all_pairs(p, extent, periods)
         assert got == want, (f"trial {trial}: n = {n}, periods {periods.tolist()}, cells {ncell.tolist()}: "
@@ -68,8 +82,8 @@ def test_pair_grid_finds_wide_pairs_in_adjacent_cells():
         p = rng.uniform(0, 1, (n, 3)) * period
         cell = period / rng.choice([3.0, 4.0, 5.0, 3.5])
         extent = rng.uniform(0.0, 0.225, n) * period
-        out = pair_grid(p, extent, cell, periods)
-        ncell, cell_xyz = out[3], out[6]
+        g = pair_grid(p, extent, cell, periods)[3]
+        ncell, cell_xyz = g.ncell, g.cell_xyz[:n]
         near = np.ones((n, n), bool)
         for c in range(3):
             dd = np.abs(cell_xyz[:, c][:, None] - cell_xyz[:, c][None, :])
@@ -86,13 +100,11 @@ def test_pair_grid_finds_wide_pairs_in_adjacent_cells():
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("skip_near", [False, True])
 def test_far_scan_finds_every_partner_within_reach(seed, skip_near):
-    """engine.collisions._scan_far_into, the search of one particle's partners far out on the grid (fast particles at
+    """engine.neighbours.scan_far_into, the search of one particle's partners far out on the grid (fast particles at
     a block's build, reserve re-searches in a block), against numpy: every j != i with |minimum image of p_j - p_i|
     <= (d_i + d_j)/2 + r_i + r_j, for a search radius that covers the largest such cut; with skip_near, less those in
     the same or adjacent cells (the stencil pass finds them). Grids periodic in none, some or all dimensions; the pair
     buffers start with room for one pair, so that the scan must make room and search again. Exact set comparison."""
-    from engine.collisions import _scan_far_into
-
     rng = np.random.default_rng(100 + seed)
     for trial in range(30):
         n = int(rng.integers(2, 300))
@@ -106,13 +118,14 @@ def test_far_scan_finds_every_partner_within_reach(seed, skip_near):
         i = int(rng.integers(n))
         reserve[i] = rng.uniform(0.05, 0.25) * side                  # a fast particle: a wide search
         cell = (diameter.max() + 2 * np.sort(reserve)[-2]) * rng.uniform(1.0, 1.3)
-        _, _, _, ncell, inv, lo, cell_xyz, cell_start, cell_items = pair_grid(p, 0.5 * diameter + reserve, cell,
-                                                                              periods)
+        g = pair_grid(p, 0.5 * diameter + reserve, cell, periods)[3]
+        ncell, cell_xyz = g.ncell, g.cell_xyz
         reach = diameter.max() + reserve[i] + np.delete(reserve, i).max()
         pi = np.zeros(1, np.int64)
         pj = np.zeros(1, np.int64)
-        pi, pj, m = _scan_far_into(diameter, p, reserve, np.inf, (periods[0], periods[1], periods[2]), ncell, inv,
-                                   lo, cell_xyz, cell_start, cell_items, i, reach, skip_near, pi, pj, 0)
+        pi, pj, m = scan_far_into(diameter, p, reserve, np.inf, (periods[0], periods[1], periods[2]), g.ncell, g.inv,
+                                  g.lo, g.cell_xyz, g.cell_start, g.cell_items, np.arange(n), i, reach, skip_near, pi,
+                                  pj, 0)
         assert np.all(pi[:m] == i)
         got = pj[:m].tolist()
         assert len(set(got)) == m, "a partner was reported twice"
@@ -129,3 +142,17 @@ def test_far_scan_finds_every_partner_within_reach(seed, skip_near):
         want = set(np.nonzero(close)[0].tolist())
         assert set(got) == want, (f"trial {trial}: n = {n}, periods {periods.tolist()}, cells {ncell.tolist()}: "
                                   f"{len(set(got) - want)} extra, {len(want - set(got))} missed")
+
+
+def test_pairs_within_is_the_same_search_in_one_call():
+    """engine.neighbours.pairs_within (the one-call search that benchmarks time against cKDTree and freud) against
+    numpy on a periodic box and an open one. Exact set comparison."""
+    rng = np.random.default_rng(21)
+    for periods in (np.array([2.0, 0.0, 2.0]), np.zeros(3), np.array([3.0, 3.0, 3.0])):
+        n = 400
+        p = rng.uniform(0, 2.0, (n, 3))
+        extent = rng.uniform(0.02, 0.1, n)
+        pi, pj = pairs_within(p, extent, periods)
+        got = set(zip(np.minimum(pi, pj).tolist(), np.maximum(pi, pj).tolist()))
+        assert len(got) == len(pi)
+        assert got == all_pairs(p, extent, periods)

@@ -544,7 +544,7 @@ def test_contact_duration_does_not_act_on_a_pair_that_drag_only_slows():
                         tangential_restitution=-1.0, contact_duration=t_c)
         sim = Simulation.from_arrays(params, np.array(x), np.array(v), np.full(2, d), np.full(2, 1000.0))
         sim.advance(2e-6)     # contact after 0.56 us (the gap of 1 um closes as 2 tau (1 - exp(-t/tau)))
-        runs.append((sim.collision_log(), sim.snapshot().velocity, sim._collider.counter_dict()))
+        runs.append((sim.collision_log(), sim.snapshot().velocity, sim.counters))
     (log_on, vel_on, counters), (log_off, vel_off, _) = runs
     assert len(log_off) == 1 and len(log_on) == 1
     assert counters["pressed_separations"] == 0

@@ -1,0 +1,47 @@
+"""The driver without collisions: every particle follows its own events, independently of the others.
+
+Samples are taken BATCH at a time (engine/sampling.py): the chunks of particles walk through the batch's sample
+times on several threads, then the batch is finished on one; at the end of a call the state is carried to its end
+time (each particle's own events before it processed).
+"""
+
+import numba as nb
+
+from .events import own_events_before
+from .sampling import BATCH, finish_batch, sample_chunks, start_batch
+from .stats import NCHUNK
+from .threads import run_chunks
+
+
+@nb.njit(cache=True, nogil=True, _nrt=False)
+def carry_chunks(c_lo, c_hi, state, phys, t, bad):
+    """Own events strictly before ``t`` of the particles of chunks c_lo .. c_hi - 1; bad[c]: a particle whose
+    turbulence became undefined, or -1."""
+    n = state.t0.shape[0]
+    for c in range(c_lo, c_hi):
+        bad[c] = -1
+        for i in range(c * n // NCHUNK, (c + 1) * n // NCHUNK):
+            if not own_events_before(state, i, t, phys):
+                bad[c] = i
+                break
+
+
+def run_independent(state, phys, obs, buf, k, k_stop, t_end, dt):
+    """Advance independent particles to ``t_end``, taking samples k < k_stop at k * dt, BATCH at a time.
+
+    The caller sets k_stop to include a sample whose time exceeds t_end by round-off only (3 * 0.1 > 0.3).
+    Returns (next sample index, bad particle index or -1).
+    """
+    while k < k_stop:
+        nb_ = min(BATCH, k_stop - k)
+        start_batch(obs, buf, k)
+        run_chunks(sample_chunks, NCHUNK, state, phys, obs, buf, k, nb_, dt, True)
+        bad = finish_batch(state, obs, buf, k, nb_, dt)
+        if bad >= 0:
+            return k, bad
+        k += nb_
+    run_chunks(carry_chunks, NCHUNK, state, phys, t_end, buf.bad)
+    for c in range(NCHUNK):
+        if buf.bad[c] >= 0:
+            return k, int(buf.bad[c])
+    return k, -1
