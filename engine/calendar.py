@@ -11,11 +11,14 @@ import numpy as np
 
 @nb.njit(cache=True)
 def heap_grow(ht, hd):
+    """The queue with twice the room (explicit copies: slice assignments cost seconds of compilation)."""
     cap = ht.shape[0]
     ht2 = np.empty(2 * cap)
     hd2 = np.empty((2 * cap, 5), np.int64)
-    ht2[:cap] = ht
-    hd2[:cap] = hd
+    for q in range(cap):
+        ht2[q] = ht[q]
+        for c in range(5):
+            hd2[q, c] = hd[q, c]
     return ht2, hd2
 
 

@@ -37,7 +37,7 @@ from .calendar import heap_grow, heap_pop, heap_push
 from .contact import MAX_ITERATIONS, predict_contact, resolve, separate_pressed
 from .events import own_event
 from .motion import move_to, path_weights, set_drag
-from .neighbours import build_grid, minimum_image, new_grid, scan_far, scan_far_into, sweep
+from .neighbours import build_grid, extended, minimum_image, new_grid, scan_far_into, sweep
 from .sampling import finish_batch, sample_chunks, start_batch
 from .stats import NCHUNK
 
@@ -208,11 +208,16 @@ def _balls(state, ws, span, w0, w1, w2):
 # ---------------------------------------------------------------------------- the block
 @nb.njit(cache=True)
 def _grow_pairs(pi, pj, n):
-    pi2 = np.empty(2 * n + 1024, np.int64)
-    pj2 = np.empty(2 * n + 1024, np.int64)
-    pi2[:n] = pi[:n]
-    pj2[:n] = pj[:n]
-    return pi2, pj2
+    return extended(pi, n, 2 * n + 1024), extended(pj, n, 2 * n + 1024)
+
+
+@nb.njit(cache=True)
+def _grow_log(log_t, log_i, log_j, n):
+    size = 2 * n + 1024
+    lt = np.empty(size)
+    for q in range(n):
+        lt[q] = log_t[q]
+    return lt, extended(log_i, n, size), extended(log_j, n, size)
 
 
 @nb.njit(cache=True)
@@ -243,11 +248,8 @@ def _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
 @nb.njit(cache=True)
 def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
     if ov_n == ov_next.shape[0]:
-        nn = np.empty(2 * ov_n + 256, np.int64)
-        nv = np.empty(2 * ov_n + 256, np.int64)
-        nn[:ov_n] = ov_next[:ov_n]
-        nv[:ov_n] = ov_val[:ov_n]
-        ov_next, ov_val = nn, nv
+        ov_next = extended(ov_next, ov_n, 2 * ov_n + 256)
+        ov_val = extended(ov_val, ov_n, 2 * ov_n + 256)
     ov_val[ov_n] = j
     ov_next[ov_n] = ov_head[i]
     ov_head[i] = ov_n
@@ -262,10 +264,10 @@ def _queue_contact(tc, its, i, j, t1, stamp, counters, ht, hd, hn):
     if its < 0:
         counters[C_ROOT_FAILURES] += 1
         counters[C_ITERATIONS] += MAX_ITERATIONS
-        return heap_push(ht, hd, hn, tc, KIND_RECHECK, i, j, stamp[i], stamp[j])
+        return heap_push(ht, hd, hn, tc, np.int64(KIND_RECHECK), i, j, stamp[i], stamp[j])
     counters[C_ITERATIONS] += its
     if tc < t1:
-        hn = heap_push(ht, hd, hn, tc, KIND_COLLISION, i, j, stamp[i], stamp[j])
+        hn = heap_push(ht, hd, hn, tc, np.int64(KIND_COLLISION), i, j, stamp[i], stamp[j])
     return hn
 
 
@@ -309,8 +311,7 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
     """
     n = state.t0.shape[0]
     ballistic = phys.ballistic
-    periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
-    periods_a = np.array(periods)
+    periods = phys.periods
     span = t1 - t0
     u0, u1, u2 = _paths(state, ballistic, t0, span, ws)
     w0 = u0 / n
@@ -324,7 +325,7 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
     r_cell = min(r_max, FAST_RESERVE * r_sum / n)
     # the grid: cells at least d_max + 2 r_cell wide; candidate pairs by the half-stencil sweep
     g = ws.grid
-    build_grid(g, ws.cen, ws.extent, d_max + 2.0 * r_cell, periods_a)
+    build_grid(g, ws.cen, ws.extent, d_max + 2.0 * r_cell, periods)
     pi = blk.pi
     pj = blk.pj
     while True:
@@ -346,7 +347,7 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
         i = ws.fast[f]
         pi, pj, n_pairs = scan_far_into(state.diameter, ws.cen, ws.reserve, r_cell, periods, g.ncell, g.inv, g.lo,
                                         g.cell_xyz, g.cell_start, g.cell_items, ws.ids, i,
-                                        d_max + ws.reserve[i] + r_cell, True, pi, pj, n_pairs)
+                                        d_max + ws.reserve[i] + r_cell, np.bool_(True), pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest ball); pairs in adjacent cells of the main
     # grid were found by the stencil pass already
     r_fast = 0.0
@@ -362,7 +363,7 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
             fe[f] = ws.extent[i]
             fe_max = max(fe_max, ws.extent[i])
             r_fast = max(r_fast, ws.reserve[i])
-        build_grid(fg, fp, fe, 2.0 * fe_max, periods_a)
+        build_grid(fg, fp, fe, 2.0 * fe_max, periods)
         cap = 4 * n_fast + 1024
         while True:
             qi = np.empty(cap, np.int64)
@@ -411,7 +412,7 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
     if ht.shape[0] < need:
         ht = np.empty(need)
         hd = np.empty((need, 5), np.int64)
-    hn = 0
+    hn = np.int64(0)
     closed_form = phys.closed_form
     for q in range(n_pairs):
         i = pi[q]
@@ -426,7 +427,7 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
     for i in range(n):
         t_own = min(state.t_eddy[i], state.t_refresh[i])
         if t_own < t1:
-            hn = heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, state.stamp[i], 0)
+            hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), state.stamp[i], np.int64(0))
     scal = blk.scal
     scal[0] = t0
     scal[1] = t1
@@ -453,7 +454,7 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
     Returns (Block, log arrays, log length, status); status <= -3: particle -3 - status met undefined turbulence.
     """
     ballistic = phys.ballistic
-    periods = (phys.lateral_period, phys.vertical_period, phys.lateral_period)
+    periods = phys.periods
     s_t0 = state.t0
     s_v0 = state.v0
     s_a = state.a
@@ -531,14 +532,7 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
                 state.stamp[q] += 1
             if phys.record:
                 if n_log == log_t.shape[0]:
-                    size2 = 2 * n_log + 1024
-                    lt = np.empty(size2)
-                    li = np.empty(size2, np.int64)
-                    lj = np.empty(size2, np.int64)
-                    lt[:n_log] = log_t[:n_log]
-                    li[:n_log] = log_i[:n_log]
-                    lj[:n_log] = log_j[:n_log]
-                    log_t, log_i, log_j = lt, li, lj
+                    log_t, log_i, log_j = _grow_log(log_t, log_i, log_j, n_log)
                 log_t[n_log] = t
                 log_i[n_log] = min(a, b)
                 log_j[n_log] = max(a, b)
@@ -555,14 +549,15 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
                 reserve[i] = 1.5 * need
                 # partners whose balls are still of the grid's size, from the grid; fast ones from their own grid;
                 # those grown beyond the grid's size during the block, from their list
+                m = np.int64(0)
                 pi, pj, m = scan_far_into(state.diameter, cen, reserve, r_cell, periods, g.ncell, g.inv, g.lo,
                                           g.cell_xyz, g.cell_start, g.cell_items, ws.ids, i,
-                                          d_max + reserve[i] + r_cell, False, pi, pj, 0)
+                                          d_max + reserve[i] + r_cell, np.bool_(False), pi, pj, m)
                 if n_fast > 0:
                     fg = ws.fast_grid
                     pi, pj, m = scan_far_into(state.diameter, cen, reserve, math.inf, periods, fg.ncell, fg.inv,
                                               fg.lo, fg.cell_xyz, fg.cell_start, fg.cell_items, ws.fast, i,
-                                              d_max + reserve[i] + r_fast, False, pi, pj, m)
+                                              d_max + reserve[i] + r_fast, np.bool_(False), pi, pj, m)
                 for q2 in range(n_grown):
                     j = ws.grown[q2]
                     if j == i:
@@ -610,7 +605,7 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
                 r = ov_next[r]
             t_own = min(s_te[i], s_tr[i])
             if t_own < t1:
-                hn = heap_push(ht, hd, hn, t_own, KIND_OWN, i, -1, s_stamp[i], 0)
+                hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), s_stamp[i], np.int64(0))
     scal[8] = r_fast
     ints[0] = hn
     ints[1] = ov_n
@@ -655,8 +650,8 @@ def run_colliding(state, phys, obs, sbuf, ws, k, k_stop, t, t_end, dt_sample, bl
                 t = blk.scal[1]
         if k < k_stop and k * dt_sample <= t + 1e-12 * abs(t):
             start_batch(obs, sbuf, k)
-            sample_chunks(0, NCHUNK, state, phys, obs, sbuf, k, 1, dt_sample, False)
-            finish_batch(state, obs, sbuf, k, 1, dt_sample)
+            sample_chunks(np.int64(0), np.int64(NCHUNK), state, phys, obs, sbuf, k, np.int64(1), dt_sample, np.bool_(False))
+            finish_batch(state, obs, sbuf, k, np.int64(1), dt_sample)
             obs.collisions[k] = counters[C_COLLISIONS]
             k += 1
             continue

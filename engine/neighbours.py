@@ -46,6 +46,16 @@ def new_grid(n) -> Grid:
 
 
 @nb.njit(cache=True)
+def extended(a, n, size):
+    """A copy of a[:n] in a new int64 array of ``size`` (explicit copies: slice assignments cost seconds of
+    compilation)."""
+    b = np.empty(size, np.int64)
+    for q in range(n):
+        b[q] = a[q]
+    return b
+
+
+@nb.njit(cache=True)
 def minimum_image(d, period):
     """The coordinate difference ``d`` (m) brought to its nearest periodic image (period 0: open axis)."""
     if period > 0.0:
@@ -140,8 +150,8 @@ def sweep(g, out_i, out_j, cap):
     """The half-stencil sweep of grid ``g``: pairs (i, j) of points in the same or adjacent cells with
     |p_j - p_i| <= e_i + e_j, written to out_i/out_j[:cap]. Returns their number (above cap: only cap were written;
     sweep again with more room)."""
-    return _sweep_rows(0, g.ncell[0] * g.ncell[1], g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per, g.one,
-                       g.periods, out_i, out_j, 0, cap)
+    return _sweep_rows(np.int64(0), g.ncell[0] * g.ncell[1], g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per,
+                       g.one, g.periods, out_i, out_j, np.int64(0), cap)
 
 
 @nb.njit(cache=True)
@@ -434,12 +444,8 @@ def scan_far_into(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xy
                  skip_near, pi, pj, n_pairs)
     if m > pi.shape[0]:
         size = max(2 * pi.shape[0], m + 1024)
-        pi2 = np.empty(size, np.int64)
-        pj2 = np.empty(size, np.int64)
-        pi2[:n_pairs] = pi[:n_pairs]
-        pj2[:n_pairs] = pj[:n_pairs]
-        pi = pi2
-        pj = pj2
+        pi = extended(pi, n_pairs, size)
+        pj = extended(pj, n_pairs, size)
         m = scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids,
                      i, reach, skip_near, pi, pj, n_pairs)
     return pi, pj, m

@@ -113,7 +113,7 @@ def _chunk(c, state, phys, obs, buf, k0, nb_, dt, own_events):
                     return
             s_i = t - t0[i]
             if ballistic:
-                wa, wb, wc, wd = path_weights(s_i, tau[i], True)
+                wa, wb, wc, wd = path_weights(s_i, tau[i], ballistic)
             else:
                 # e^(-s/tau) carried from the previous sample while the trajectory is the same (a multiplication
                 # instead of an exponential: the statistics need no more than its ~1e-15 relative accuracy)

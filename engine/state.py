@@ -52,6 +52,7 @@ class Physics(NamedTuple):
     contact_duration: float
     lateral_period: float   # 0: unbounded
     vertical_period: float  # 0: unbounded
+    periods: np.ndarray     # (3,) the periods of x, y, z (0: unbounded)
     record: bool
     closed_form: bool       # contact times in closed form where relative motion is straight
     origin_y: float         # m, height of the engine's frame origin (positions are stored relative to the release)
@@ -73,6 +74,8 @@ def physics_from(params, origin_y: float = 0.0) -> Physics:
         contact_duration=float(params.contact_duration),
         lateral_period=float(params.lateral_period or 0.0),
         vertical_period=float(params.vertical_period or 0.0),
+        periods=np.array([params.lateral_period or 0.0, params.vertical_period or 0.0, params.lateral_period or 0.0],
+                         float),
         record=bool(params.record_collisions),
         closed_form=params.contact_solver == "auto",
         origin_y=float(origin_y),
