@@ -7,21 +7,8 @@ lateral. Gravity acts along -y.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import numbers
-from pathlib import Path
-
-_CALIBRATION_FILE = Path(__file__).with_name("flow_calibration.json")
-
-
-def _calibrated(name: str, fallback: float) -> float:
-    """Flow constant from ``flow_calibration.json`` (written by ``puffviz calibrate``), else ``fallback``."""
-    try:
-        return float(json.loads(_CALIBRATION_FILE.read_text())["constants"][name])
-    except (OSError, KeyError, ValueError):
-        return fallback
-
 
 DRAG_LAWS = ("schiller-naumann", "stokes", "none")
 TURBULENCE_MODELS = ("decaying", "homogeneous")
@@ -44,8 +31,10 @@ class Params:
         turbulence_model: "decaying" (frozen grid turbulence, V²/<u_i'²> = A_i (y/M - xi0)^n) or "homogeneous"
             (constant variances and a fixed eddy lifetime, for tests and demos).
         grid_mesh: m, M.  decay_lateral: A for the lateral components (u = w).  decay_streamwise: A for v.
-        decay_origin: xi0 (in units of M).  decay_exponent: n.   Defaults: the project's calibration
-            (engine/flow_calibration.json, written by ``puffviz calibrate``).
+        decay_origin: xi0 (in units of M).  decay_exponent: n.   Defaults: the project's calibration, the fit of
+            these four constants to the Snyder & Lumley hollow-glass dispersion that ``puffviz calibrate`` made (its
+            full record ships as puffviz/data/calibration.json; a test keeps the two equal). Other constants are
+            given to Params like any other field.
         eddy_time_constant: C in T_I = C k/eps (paper: 0.3).   eddy_crossing: apply the crossing time limit.
         homogeneous_variance_lateral, homogeneous_variance_streamwise: m²/s².  homogeneous_eddy_lifetime: s.
     Collisions (paper eqs. 4-6)
@@ -86,10 +75,10 @@ class Params:
     # --- turbulence
     turbulence_model: str = "decaying"
     grid_mesh: float = 0.0254
-    decay_lateral: float = dataclasses.field(default_factory=lambda: _calibrated("decay_lateral", 600.0))
-    decay_streamwise: float = dataclasses.field(default_factory=lambda: _calibrated("decay_streamwise", 600.0))
-    decay_origin: float = dataclasses.field(default_factory=lambda: _calibrated("decay_origin", 0.0))
-    decay_exponent: float = dataclasses.field(default_factory=lambda: _calibrated("decay_exponent", 1.2))
+    decay_lateral: float = 48.253319025763986
+    decay_streamwise: float = 40.21109918813666
+    decay_origin: float = -2.984375
+    decay_exponent: float = 1.0025
     eddy_time_constant: float = 0.3
     eddy_crossing: bool = True
     homogeneous_variance_lateral: float = 0.01

@@ -163,10 +163,11 @@ class Simulation:
 
     @property
     def counters(self) -> dict:
-        """Events so far: "eddies" (eddies met, each particle's first at t = 0 included) and "collisions" (binary);
-        with collisions on, also the collision engine's diagnostics (own events, predictions, candidate pairs, blocks,
-        reserve re-searches, undecided searches, pressed-pair separations)."""
-        out = {"eddies": int(self._state.eddy_count.sum()), "collisions": 0}
+        """Events so far: "eddies" (eddies met, each particle's first at t = 0 included), "collisions" (binary) and
+        "own_events" (eddy changes after t = 0 plus drag refreshes); with collisions on, also the collision engine's
+        diagnostics (predictions, candidate pairs, blocks, reserve re-searches, undecided searches, pressed-pair
+        separations)."""
+        out = {"eddies": int(self._state.eddy_count.sum()), "collisions": 0, "own_events": int(self._state.stamp.sum())}
         if self._collider is not None:
             out.update(self._collider.counter_dict())
         return out
