@@ -1,14 +1,12 @@
-"""The puffviz app: ``panel serve apps/puff.py``, then open http://localhost:5006/puff.
+"""The puffviz app: ``panel serve apps/puff.py``, then open http://localhost:5006/puff (the same as ``puffviz app``).
 
-URL parameters configure the first run, e.g. /puff?scene=hollow-glass&particles=4000&compare=1&play=1
-(see puffviz/app.py). The app object itself (puffviz.app.PuffApp) also displays in a notebook.
+URL parameters configure the first run, e.g. /puff?scene=hollow-glass&particles=4000&compare=true&play=true (see
+puffviz/app/serve.py). The app object itself (puffviz.app.PuffApp) also displays in a notebook.
 """
 
 import panel as pn
 
-from puffviz.app import serve_page
-
-pn.extension(notifications=False, sizing_mode="stretch_width")
+from puffviz.app import page
 
 if pn.state.served:
-    serve_page(pn.state.session_args).servable(title="puffviz")
+    page().servable(title="puffviz")

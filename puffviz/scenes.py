@@ -1,7 +1,8 @@
 """Scenes: everything a run needs (particles, release, flow, physics switches, stations, seed), as data.
 
-A scene is a TOML file in ``assets/scenes/`` (or anywhere, by path). Loading validates every field and raises
-:class:`SceneError` naming the file, the table and the field, with the allowed range. Layout::
+A scene is a TOML file: one of those shipped in ``puffviz/data/scenes/`` (by name) or any file (by path). Loading
+validates every field and raises :class:`SceneError` naming the file, the table and the field, with the allowed
+range; a file that is not UTF-8 text or not TOML is refused the same way. Layout::
 
     [scene]      name, title, description, seed
     [[species]]  name, diameter (m), density (kg/m³), fraction (share of the particles; default equal shares)
@@ -9,10 +10,13 @@ A scene is a TOML file in ``assets/scenes/`` (or anywhere, by path). Loading val
     [params]     any engine.Params field (SI), e.g. collisions = false
     [run]        until_y_over_m (lattice puffs) or duration (s)
 
-The release follows DESIGN.md section 2: a lattice whose gap between neighbours is ``gap`` diameters (centre spacing
-(1 + gap) d, d the largest diameter), centred at y/M = ``height_over_m``, each particle starting at the mean flow
-minus its terminal settling velocity, with no lateral velocity and no spin; the lateral period W is set so that the
-solids volume fraction N (pi/6) d³ / (W² H) equals ``volume_fraction``, with H the lattice's vertical extent.
+The release of the paper's puffs (Avila & Rodriguez-Meza 2004, section 5), with the choices it leaves open fixed here
+so that no one tunes them to a result: 12,800 particles at once on a 20 x 32 x 20 (x, y, z) lattice whose gap
+between neighbours is ``gap`` diameters (centre spacing (1 + gap) d, d the largest diameter), centred at y/M =
+``height_over_m`` (20); each particle starts at the mean flow minus its terminal settling velocity, with no lateral
+velocity and no spin; the lateral period W is set so that the solids volume fraction N (pi/6) d³ / (W² H) equals
+``volume_fraction`` (0.0089), with H the lattice's vertical extent. ``Scene.build()`` makes the
+``engine.Simulation`` through ``Simulation.from_arrays``, the engine's one entrance.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 
 from engine import Params, Simulation, terminal_velocity
 
-from .paths import SCENES
+from . import data
 
 
 class SceneError(ValueError):
@@ -133,31 +137,47 @@ class Scene:
 
 # ---------------------------------------------------------------------- loading
 def list_scenes() -> list:
-    """Names of the scenes shipped in assets/scenes."""
-    return sorted(p.stem for p in SCENES.glob("*.toml"))
+    """Names of the shipped scenes."""
+    return data.names(data.SCENES)
 
 
 def load_scene(name_or_path) -> Scene:
-    """Load and validate a scene by name (assets/scenes/NAME.toml) or by path."""
+    """Load and validate a scene by name (a shipped scene) or by path (a .toml file)."""
     path = Path(name_or_path)
     if not path.suffix:
-        path = SCENES / f"{name_or_path}.toml"
-        if not path.exists():
+        item = data.resource(data.SCENES, f"{name_or_path}.toml")
+        if not item.is_file():
             raise SceneError(f"unknown scene {str(name_or_path)!r}; known scenes: {', '.join(list_scenes())}")
-    if not path.exists():
-        raise SceneError(f"scene file {str(path)!r} does not exist")
+        raw, source = item.read_bytes(), item.name
+    else:
+        if not path.exists():
+            raise SceneError(f"scene file {str(path)!r} does not exist")
+        try:
+            raw, source = path.read_bytes(), path.name
+        except OSError as err:
+            raise SceneError(f"scene file {str(path)!r} cannot be read: {err.strerror or err}") from None
+    return scene_from_dict(parse_toml(raw, source, SceneError), source=source)
+
+
+def parse_toml(raw: bytes, source: str, error=ValueError) -> dict:
+    """The TOML document in ``raw`` (bytes of a file named ``source``); ``error`` naming the file if the bytes are
+    not UTF-8 text or not TOML."""
     try:
-        data = tomllib.loads(path.read_text())
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise error(f"{source}: not a text file: byte {raw[err.start]:#04x} at position {err.start} is not UTF-8 "
+                    f"(a TOML file is UTF-8 text)") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise SceneError(f"{path.name}: not valid TOML: {err}") from None
-    return scene_from_dict(data, source=path.name)
+        raise error(f"{source}: not valid TOML: {err}") from None
 
 
 def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
     """Validate a parsed scene (the TOML layout above) and build the Scene."""
-    _only(data, {"scene", "species", "release", "params", "run"}, source, "top level")
+    check_keys(data, {"scene", "species", "release", "params", "run"}, source, "top level")
     head = data.get("scene", {})
-    _only(head, {"name", "title", "description", "seed"}, source, "[scene]")
+    check_keys(head, {"name", "title", "description", "seed"}, source, "[scene]")
     name = _str(head, "name", source, "[scene]", default=Path(source).stem)
     seed = head.get("seed", 0)
     _check_int("seed", seed, 0, 2 ** 63 - 1, where=f"{source} [scene]")
@@ -172,7 +192,7 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
     species = []
     for k, sp in enumerate(raw_species):
         where = f"{source} [[species]] #{k + 1}"
-        _only(sp, {"name", "diameter", "density", "fraction"}, source, where.split(" ", 1)[1])
+        check_keys(sp, {"name", "diameter", "density", "fraction"}, source, where.split(" ", 1)[1])
         d = _num(sp, "diameter", where, lo=0.0, lo_open=True, hi=0.01, unit="m")
         rho = _num(sp, "density", where, lo=params.fluid_density, hi=1e5, unit="kg/m³",
                    lo_text=f"the fluid density {params.fluid_density}")
@@ -184,7 +204,7 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
 
     rel = data.get("release", {})
     where = f"{source} [release]"
-    _only(rel, {f.name for f in dataclasses.fields(Release)}, source, "[release]")
+    check_keys(rel, {f.name for f in dataclasses.fields(Release)}, source, "[release]")
     kind = rel.get("kind", "lattice")
     if kind not in ("lattice", "gas"):
         raise SceneError(f"{where}: kind = {kind!r}: must be 'lattice' or 'gas'")
@@ -204,7 +224,7 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
         velocity_rms=_num(rel, "velocity_rms", where, lo=0.0, hi=1e3, default=0.1, unit="m/s"),
     )
     run = data.get("run", {})
-    _only(run, {"until_y_over_m", "duration"}, source, "[run]")
+    check_keys(run, {"until_y_over_m", "duration"}, source, "[run]")
     until = _num(run, "until_y_over_m", f"{source} [run]", lo=release.height_over_m, lo_open=True, hi=1e4,
                  default=max(params.stations) if params.stations else 171.0,
                  lo_text=f"the release height y/M = {release.height_over_m:g}")
@@ -220,12 +240,15 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> Scene:
 
 
 # ---------------------------------------------------------------------- validation helpers
-def _only(table, allowed, source, where):
+def check_keys(table, allowed, source, where, error=None):
+    """``table`` is a TOML table with only the keys ``allowed``; else ``error`` (default SceneError) naming the file
+    ``source``, the table ``where`` and the unknown keys."""
+    error = error or SceneError
     if not isinstance(table, dict):
-        raise SceneError(f"{source} {where}: must be a table")
+        raise error(f"{source} {where}: must be a table")
     unknown = sorted(set(table) - set(allowed))
     if unknown:
-        raise SceneError(f"{source} {where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        raise error(f"{source} {where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
 
 
 def _str(table, key, source, where, default):

@@ -1,4 +1,4 @@
-"""Small shared fixtures: the fluid constants of DESIGN.md section 1 and an independent terminal-velocity solver.
+"""Small shared fixtures: the fluid constants of the experiment (air) and an independent terminal-velocity solver.
 
 Nothing here calls the engine: these are the reference values the tests compare the engine against.
 """
@@ -22,7 +22,7 @@ AIR_DENSITY = 1.205            # kg/m³
 AIR_KINEMATIC_VISCOSITY = 14.93e-6  # m²/s
 GRAVITY = 9.81                 # m/s²
 
-# The four Snyder & Lumley particles (DESIGN.md section 2): name -> (diameter m, density kg/m³)
+# The four Snyder & Lumley particles (the paper's Table): name -> (diameter m, density kg/m³)
 SNYDER_LUMLEY_PARTICLES = {
     "hollow-glass": (46.5e-6, 260.0),
     "corn-pollen": (87.0e-6, 1000.0),
@@ -52,7 +52,8 @@ def reference_terminal_velocity(diameter, density, drag="schiller-naumann", rho=
 
 @pytest.fixture(scope="session")
 def air():
-    """The fluid of DESIGN.md section 1: density rho, kinematic viscosity nu, dynamic viscosity mu = rho nu, g."""
+    """The fluid (air at the experiment's conditions): density rho, kinematic viscosity nu, dynamic viscosity
+    mu = rho nu, g."""
     return {"rho": AIR_DENSITY, "nu": AIR_KINEMATIC_VISCOSITY, "mu": AIR_DENSITY * AIR_KINEMATIC_VISCOSITY,
             "g": GRAVITY}
 
@@ -91,6 +92,6 @@ def single_numba_thread():
 def warm_engine():
     """Compile (or load from numba's cache) the kernels of short runs with and without collisions once, in the test
     process, so that tests with a time limit on their first frame (the app's) do not time the compiler."""
-    from puffviz.bench_app import warm_engine as warm
+    from puffviz.bench.app import warm_engine as warm
 
     warm()

@@ -16,7 +16,12 @@ import pytest
 
 pn = pytest.importorskip("panel")
 
-from puffviz.app import MAX_PARTICLES, PuffApp, live_apps  # noqa: E402
+from panel.util import parse_query  # noqa: E402
+
+from puffviz.app import PuffApp, live_apps  # noqa: E402
+from puffviz.app.page import MAX_PARTICLES  # noqa: E402
+from puffviz.app.serve import app_from_url, url_settings  # noqa: E402
+from puffviz.bench.browser import ServedApp  # noqa: E402
 from puffviz.scenes import load_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,7 +136,7 @@ def test_plots_equal_the_engine_statistics(make_app):
     assert first[0] == 1.0 and np.isfinite(first).sum() >= 5, "R11 at y/M = 41 missing after the puff passed it"
     assert np.all(np.isnan(np.asarray(r11["r11_0_2"], float))), "R11 at y/M = 171 drawn before the puff got there"
     # the readout's y/M is the mean height of the particles shown
-    snap = app.worker.puffs.snapshots()[0]
+    snap = [sim.snapshot() for sim in app.worker.puffs.sims][0]
     assert frame.y_over_m[0] == pytest.approx(snap.position[:, 1].mean() / 0.0254, rel=1e-9)
 
 
@@ -201,14 +206,20 @@ def test_impossible_values_are_refused(make_app):
     assert (w["particles"].start, w["particles"].end) == (1, MAX_PARTICLES)
     assert (w["restitution"].start, w["restitution"].end) == app.param.restitution.bounds
     assert (w["tangential_restitution"].start, w["tangential_restitution"].end) == (-1.0, 1.0)
-    bad = PuffApp.from_query({"particles": [b"lots"], "scene": [b"nowhere"], "e": [b"2"], "compare": [b"maybe"],
-                              "seed": [b"12"]})
+    # the URL as Panel parses it (pn.state.location.query_params), checked by the parameters' own bounds
+    query = parse_query("?particles=lots&scene=nowhere&e=2&compare=maybe&seed=12&beta=-0.5&play=false&zoom=3")
+    given, problems = url_settings(query)
+    assert given == {"seed": 12, "tangential_restitution": -0.5, "playing": False}   # zoom is not a URL parameter
+    assert len(problems) == 4
+    bad = app_from_url(query)
     try:
         assert bad.alert.visible
         text = bad.alert.object
-        for name in ("particles='lots'", "scene='nowhere'", "e='2'", "compare='maybe'"):
+        for name in ("particles='lots'", "scene='nowhere'", "e=2", "compare='maybe'"):
             assert name in text
+        assert "at most 1.0" in text and "the default is used" in text.lower()
         assert bad.seed == 12 and bad.scene == "copper" and bad.particles == 12800
+        assert bad.tangential_restitution == -0.5 and bad.restitution == 1.0
     finally:
         bad.close()
 
@@ -216,7 +227,7 @@ def test_impossible_values_are_refused(make_app):
 def test_failing_step_shows_an_error_and_the_worker_survives(make_app, monkeypatch):
     """An exception in a step reaches the page as a message (and pauses); the worker keeps serving: a reset after
     the failure cause is gone runs again."""
-    from puffviz import puffs
+    from puffviz import observe
 
     app = make_app(particles=300)
     f0 = app.wait_for_frame(60)
@@ -224,7 +235,7 @@ def test_failing_step_shows_an_error_and_the_worker_survives(make_app, monkeypat
     def broken(self, t_end):
         raise RuntimeError("kernel refused the step")
 
-    monkeypatch.setattr(puffs.Puffs, "advance", broken)
+    monkeypatch.setattr(observe.Puffs, "advance", broken)
     app.play()
     f = app.wait_for_frame(30, lambda f: f.error is not None)
     assert "kernel refused the step" in f.error and "simulation step failed" in f.error
@@ -260,11 +271,12 @@ def test_app_file_is_thin_wiring():
     assert names == {"panel", "puffviz.app"}
 
 
-def test_served_app_file_answers():
-    """`panel serve apps/puff.py` (a separate process, as a user starts it) answers /puff with the page."""
-    from puffviz.bench_app import ServedApp
-
-    with ServedApp(timeout=120) as server:
+@pytest.mark.parametrize("how", ["panel serve apps/puff.py", "puffviz app"])
+def test_served_app_answers(how):
+    """`panel serve apps/puff.py` and `puffviz app` (separate processes, as a user starts them) answer /puff with
+    the same page."""
+    app_file = ROOT / "apps" / "puff.py" if how.startswith("panel") else None
+    with ServedApp(app_file=app_file, timeout=120) as server:
         with urllib.request.urlopen(server.url("scene=classroom-puff"), timeout=60) as r:
             body = r.read().decode()
             assert r.status == 200

@@ -6,7 +6,7 @@ What is checked, against what:
   data source, a later simulated time in the readout);
 - switching the scene and toggling collisions in the page reach the session's simulations (their Params);
 - three tabs have three independent simulations; closing one stops its worker;
-- a bad URL parameter is named in a message on the page.
+- the URL sets the first run (a bad parameter is named in a message on the page) and then follows the controls.
 Screenshots go to the test's tmp folder (and are kept there to look at).
 """
 
@@ -17,8 +17,12 @@ import pytest
 pytest.importorskip("panel")
 pytest.importorskip("playwright")
 
+from pathlib import Path  # noqa: E402
+
 from puffviz.app import live_apps  # noqa: E402
-from puffviz.bench_app import APP_FILE, PageProbe, chromium_executable, free_port, launch_chromium  # noqa: E402
+from puffviz.bench.browser import PageProbe, chromium_executable, free_port, launch_chromium  # noqa: E402
+
+APP_FILE = Path(__file__).resolve().parents[1] / "apps" / "puff.py"
 
 pytestmark = pytest.mark.skipif(chromium_executable() is None, reason="Chromium is not installed "
                                 "(.ci/run installs Debian's chromium)")
@@ -181,10 +185,22 @@ def test_three_tabs_are_independent_and_closing_one_stops_its_work(server, brows
     p3.close()
 
 
-def test_bad_url_parameter_is_named_on_the_page(server, browser):
-    page, probe = open_page(browser, f"{server}?scene=classroom-puff&particles=lots")
-    message = page.get_by_text("URL parameter particles='lots': must be")
+def test_url_sets_the_run_and_follows_the_controls(server, browser):
+    """The URL's settings reach the session's run, a refused one is named on the page, and afterwards the address
+    bar follows the controls (pn.state.location.sync): a changed seed appears in the URL."""
+    page, probe = open_page(browser, f"{server}?scene=classroom-puff&particles=lots&compare=true&seed=5")
+    message = page.get_by_text("URL parameter particles='lots'")
     message.wait_for(state="visible", timeout=20000)
     assert page.locator(".puff-alert").count() == 1
     assert probe.readout()["status"] == "paused"
+    assert probe.readout()["labels"] == ["without collisions", "with collisions"]
+    (app,) = [a for a in live_apps() if a.seed == 5 and a.compare]
+    assert app.particles == 1000            # the classroom scene's own count: 'lots' was refused
+    box = page.locator(".puff-w-seed input").first
+    box.fill("7")
+    box.press("Enter")
+    wait_for(lambda: app.seed == 7, what="the seed typed on the page to reach the app")
+    address = lambda: page.evaluate("window.location.href")
+    wait_for(lambda: "seed=7" in address(), what="the URL to follow the seed")
+    assert "particles=1000" in address() and "compare=true" in address() and "lots" not in address()
     page.close()

@@ -6,21 +6,19 @@ The quick bench takes a minute or two: most of it is the cold start, which compi
 with an empty numba cache.
 """
 
-import argparse
 import json
 
 import pytest
 
 from puffviz import bench
+from puffviz.bench.framework import SNYDER_LUMLEY
+from puffviz.cli import main
 
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    parser = argparse.ArgumentParser()
-    bench.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["bench", "--quick", "--out", str(out)])
-    assert args.func(args) == 0
+    assert main(["bench", "--quick", "--out", str(out)]) == 0
     return out
 
 
@@ -39,11 +37,33 @@ def test_report_and_plots_are_written(report):
     # a cold start with an empty cache compiles; it must cost more than the warm run it precedes
     cold = copper["cold_empty_cache"][0]
     assert cold["build_s"] + cold["advance_s"] > copper["warm"]["default"]["total"]["median"]
+    assert set(results["sections"]) == set(bench.SECTIONS)
+
+
+def test_summary_table_holds_the_sections_headline_numbers(report):
+    """summary.md (what the README's speed table copies) has one row per headline number of the sections, and its
+    numbers are those of results.json."""
+    summary = (report / "summary.md").read_text()
+    results = json.loads((report / "results.json").read_text())["sections"]
+    assert "| measurement | value |" in summary
+    assert "no collisions: warm run" in summary and "with collisions: warm advance" in summary
+    speedup = results["sweep"]["configs"]["2 workers x 1 thread"]["speedup_vs_1_worker"]["median"]
+    assert f"| {speedup:.2f} |" in summary
+
+
+def test_collision_totals_section_counts_each_variant(report):
+    """The totals section runs its four variants; each count is the engine's cumulative collision count, so the
+    first 50 ms hold no more than the whole run, and another seed (other eddies) gives another total."""
+    totals = json.loads((report / "results.json").read_text())["sections"]["totals"]["variants"]
+    base = totals["as the scene is"]["total"]
+    assert base > 0
+    assert totals["seed 1"]["total"] != base
+    assert all(v["first_50_ms"] <= v["total"] for v in totals.values())
 
 
 def test_drag_refresh_error_falls_at_first_order(report):
     results = json.loads((report / "results.json").read_text())["sections"]["drag-refresh"]
-    assert set(results["species"]) == set(bench.SNYDER_LUMLEY)
+    assert set(results["species"]) == set(SNYDER_LUMLEY)
     for name, s in results["species"].items():
         assert s["same_fluid_velocity"], name
         rows = s["rows"]
@@ -68,9 +88,10 @@ def test_drag_refresh_error_falls_at_first_order(report):
         assert rows[-1]["refreshes_per_particle"] > rows[-2]["refreshes_per_particle"] > 0
 
 
-def test_unknown_section_is_a_clear_error(tmp_path):
-    parser = argparse.ArgumentParser()
-    bench.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["bench", "--quick", "--out", str(tmp_path), "--sections", "copper,nonsense"])
-    with pytest.raises(Exception, match="--sections.*nonsense"):
-        args.func(args)
+def test_unknown_section_is_a_clear_error(tmp_path, capsys):
+    assert main(["bench", "--quick", "--out", str(tmp_path), "--sections", "copper,nonsense"]) == 2
+    err = capsys.readouterr().err
+    assert "--sections" in err and "nonsense" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(bench.BenchError, match="nonsense"):
+        bench.run_bench(tmp_path, sections=["nonsense"])
+    assert list(tmp_path.iterdir()) == []      # refused before anything was written

@@ -1,35 +1,37 @@
-"""The flow calibration (``puffviz calibrate``, engine/flow_calibration.json) and the reference data it fits.
+"""The flow calibration (``puffviz calibrate``, its record puffviz/data/calibration.json) and the data it fits.
 
 What is checked against what:
-- the shipped constants against the plausibility bounds of DESIGN.md section 1, evaluated here from the decay law
-  itself (V²/<u'²> = A (y/M - xi0)^n), not through the calibration code;
-- a fresh engine run with the shipped defaults (no constants passed: the engine must take them from the file)
-  against the Snyder & Lumley hollow-glass points, the displacement counted here from the particles' positions when
-  the puff passes y_ref, with a tolerance derived below;
-- the reference loader against the shared source file, parsed here independently.
+- the shipped constants against plausibility bounds (n in [1.0, 1.4], lateral u'/V between 1 % and 6 % over y/M
+  20..171, typical of grid turbulence), evaluated here from the decay law itself (V²/<u'²> = A (y/M - xi0)^n), not
+  through the calibration code;
+- the engine's defaults (``engine.Params()``) against the shipped record: the engine is given the calibration as
+  its literal defaults, and they must be the record's numbers exactly;
+- a fresh engine run with those defaults against the Snyder & Lumley hollow-glass points, the displacement counted
+  here from the particles' positions when the puff passes y_ref, with a tolerance derived below;
+- the reference loader against the file's first and last points, read off the file by eye.
 """
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
 
 from engine import Params
-from puffviz import calibrate
-from puffviz.paths import ROOT
-from puffviz.reference import HOLLOW_GLASS_DISPERSION, hollow_glass_dispersion
+from puffviz import data
+from puffviz.analysis import calibration as calibrate
+from puffviz.analysis.reference import HOLLOW_GLASS_FILE, hollow_glass_dispersion
+from puffviz.cli import main
 from puffviz.scenes import load_scene
 
-CALIBRATION = ROOT / "engine" / "flow_calibration.json"
-SHARED_SOURCE = ROOT.parent / "shared" / "reference" / "snyder_lumley_hollow_glass_dispersion.csv"
 M = 0.0254      # m, grid mesh
 V = 6.55        # m/s, mean flow
 
 
 @pytest.fixture(scope="module")
 def shipped():
-    return json.loads(CALIBRATION.read_text())
+    return json.loads(data.resource(data.CALIBRATION).read_text(encoding="utf-8"))
 
 
 # ---------------------------------------------------------------------- (a) plausibility of the shipped calibration
@@ -50,13 +52,16 @@ def test_shipped_calibration_is_plausible(shipped):
     assert shipped["time_origin_s"] == pytest.approx(expected_t_ref, abs=1e-3)
     assert shipped["checks"]["plausibility_problems"] == []
     assert "not a validation" in shipped["note"]
-    assert (ROOT / shipped["data"]).is_file()
+    assert shipped["data"].endswith(HOLLOW_GLASS_FILE)
 
 
-def test_engine_takes_its_defaults_from_the_shipped_calibration(shipped):
+def test_engine_defaults_are_the_shipped_calibration(shipped):
+    """engine.Params' decay-law defaults are the record's constants, to the last bit (the engine reads no file:
+    adopting a new calibration means replacing both, and this test keeps them together)."""
     p = Params()
     for name, value in shipped["constants"].items():
         assert getattr(p, name) == value, name
+    assert calibrate.shipped_record() == shipped
 
 
 def test_reported_fit_is_consistent_with_its_points(shipped):
@@ -169,7 +174,7 @@ def test_hollow_glass_with_shipped_constants_matches_snyder_lumley(shipped):
 # ---------------------------------------------------------------------- (c) the reference loader
 def test_reference_loader_units_and_provenance():
     ref = hollow_glass_dispersion()
-    assert ref.path == HOLLOW_GLASS_DISPERSION
+    assert ref.source == HOLLOW_GLASS_FILE
     assert ref.time.shape == ref.x2.shape == (9,)
     # the file's first point is 25.429975 ms, 0.131579 cm²; its last 412.407862 ms, 4.517544 cm²
     assert ref.time[0] == pytest.approx(25.429975e-3, rel=1e-12)
@@ -178,25 +183,10 @@ def test_reference_loader_units_and_provenance():
     assert ref.x2[-1] == pytest.approx(4.517544e-4, rel=1e-12)
     assert np.all(np.diff(ref.time) > 0)
     for phrase in ("Snyder & Lumley (1971)", "hollow glass", "digitized", "2-3 % of full scale",
-                   "Time origin: not recorded", "t_ms", "x2_cm2", "Copied unchanged"):
+                   "Time origin: not recorded", "t_ms", "x2_cm2"):
         assert phrase in ref.header, phrase
     with pytest.raises(ValueError):
         ref.time[0] = 1.0
-
-
-def test_reference_copy_matches_the_shared_source():
-    """The asset is the shared file verbatim plus one added provenance line (checked when the source is present)."""
-    if not SHARED_SOURCE.is_file():
-        pytest.skip(f"shared source {SHARED_SOURCE} not present on this machine")
-    source = SHARED_SOURCE.read_text().splitlines()
-    copy = HOLLOW_GLASS_DISPERSION.read_text().splitlines()
-    added = [line for line in copy if line not in source]
-    assert len(added) == 1 and added[0].startswith("# Copied unchanged") and "shared/reference" in added[0]
-    assert [line for line in copy if line in source] == source
-    data = np.loadtxt(SHARED_SOURCE, delimiter=",", comments="#", skiprows=7)
-    ref = hollow_glass_dispersion()
-    np.testing.assert_allclose(ref.time, data[:, 0] / 1000.0, rtol=1e-15)
-    np.testing.assert_allclose(ref.x2, data[:, 1] / 10000.0, rtol=1e-15)
 
 
 def test_reference_loader_rejects_a_broken_file(tmp_path):
@@ -241,16 +231,13 @@ def test_interpolated_trajectories_match_exact_snapshots():
 
 
 def test_calibrate_command_quick_run_writes_a_calibration(tmp_path, capsys):
-    """``puffviz calibrate --quick`` end to end on a tiny puff, writing to a temporary file (not the shipped one)."""
-    import argparse
-    parser = argparse.ArgumentParser()
-    calibrate.register(parser.add_subparsers(dest="command"))
-    out = tmp_path / "cal.json"
-    before = CALIBRATION.read_bytes()
-    args = parser.parse_args(["calibrate", "--quick", "--particles", "300", "--seeds", "1", "--out", str(out)])
-    assert args.func(args) == 0
-    assert CALIBRATION.read_bytes() == before
-    rec = json.loads(out.read_text())
+    """``puffviz calibrate --quick`` end to end on a tiny puff, writing its record to a temporary folder; the shipped
+    record is left as it was."""
+    before = data.resource(data.CALIBRATION).read_bytes()
+    out = tmp_path / "cal"
+    assert main(["calibrate", "--quick", "--particles", "300", "--seeds", "1", "--out", str(out)]) == 0
+    assert data.resource(data.CALIBRATION).read_bytes() == before
+    rec = json.loads((out / calibrate.RECORD_FILE).read_text())
     assert set(rec["constants"]) == {"decay_lateral", "decay_streamwise", "decay_origin", "decay_exponent"}
     assert rec["particles"] == 300 and rec["quick"] is True
     assert rec["constants"]["decay_streamwise"] == pytest.approx(
@@ -258,7 +245,28 @@ def test_calibrate_command_quick_run_writes_a_calibration(tmp_path, capsys):
     assert calibrate.plausibility_problems(rec["constants"], rec["time_origin_y_over_m"]) == []
     printed = capsys.readouterr().out
     assert "rel. error" in printed and "RMS relative misfit" in printed
-    with pytest.raises(SystemExit):
-        parser.parse_args(["calibrate", "--particles", "0"])
-    bad = parser.parse_args(["calibrate", "--out", str(tmp_path / "missing" / "x.json")])
-    assert bad.func(bad) == 2
+    assert main(["calibrate", "--particles", "0"]) == 2
+    assert "--particles" in capsys.readouterr().err
+
+
+def test_calibrate_refuses_an_unwritable_folder_before_the_fit(tmp_path, capsys, monkeypatch):
+    """--out that cannot be written (below a file, and in a folder without write permission) exits 2 naming --out,
+    and the fit never starts (it would raise here)."""
+    def no_fit(**kwargs):
+        raise AssertionError("the fit started before --out was checked")
+    monkeypatch.setattr(calibrate, "calibrate", no_fit)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        outs = [blocker / "cal", blocker]
+        if not os.access(locked, os.W_OK):       # root may write anywhere: then only the file cases apply
+            outs.append(locked)
+        for out in outs:
+            assert main(["calibrate", "--quick", "--out", str(out)]) == 2
+            err = capsys.readouterr().err
+            assert "--out" in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    finally:
+        locked.chmod(0o700)

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from puffviz.cli import dispersion_from, main
-from puffviz.progress import Progress, format_duration
-from puffviz.results import RESULT_FILES, load_results, read_csv
+from puffviz.analysis.results import RESULT_FILES, load_results, read_csv
+from puffviz.analysis.run import dispersion_from
+from puffviz.cli import main
+from puffviz.progress import advance_to, bar, format_duration
 from puffviz.scenes import load_scene
 
 PARTICLES = 300
@@ -27,19 +28,26 @@ def settling_speed(d, rho_p, rho=1.205, nu=14.93e-6, g=9.81):
                   0.0, weight / (3 * np.pi * rho * nu * d), xtol=1e-14)
 
 
-@pytest.fixture(scope="module")
-def copper_run(tmp_path_factory):
-    """``puffviz run --scene copper --particles 300 --no-collisions --out DIR``: (exit code, DIR, stdout, stderr)."""
-    out = tmp_path_factory.mktemp("run-copper")
+def run_captured(argv):
+    """``main(argv)`` with stdout and stderr captured (for module-scoped fixtures): (exit code, stdout, stderr)."""
     capture = pytest.MonkeyPatch()
     stdout, stderr = io.StringIO(), io.StringIO()
     capture.setattr("sys.stdout", stdout)
     capture.setattr("sys.stderr", stderr)
     try:
-        code = main(["run", "--scene", "copper", "--particles", str(PARTICLES), "--no-collisions", "--out", str(out)])
+        code = main(argv)
     finally:
         capture.undo()
-    return code, out, stdout.getvalue(), stderr.getvalue()
+    return code, stdout.getvalue(), stderr.getvalue()
+
+
+@pytest.fixture(scope="module")
+def copper_run(tmp_path_factory):
+    """``puffviz run --scene copper --particles 300 --no-collisions --out DIR``: (exit code, DIR, stdout, stderr)."""
+    out = tmp_path_factory.mktemp("run-copper")
+    code, stdout, stderr = run_captured(["run", "--scene", "copper", "--particles", str(PARTICLES), "--no-collisions",
+                                         "--out", str(out)])
+    return code, out, stdout, stderr
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +79,7 @@ def test_saved_dispersion_is_sane(copper_run):
     assert x2[0] == 0.0 and up2[0] == 0.0           # released at rest laterally, from the release point
     assert np.all(x2 >= 0) and np.all(up2 >= 0)
     assert x2[-1] > x2[len(x2) // 2] > x2[10] > 0   # the puff spreads
-    assert height[0] == pytest.approx(20.0, abs=1e-9)  # released at y/M = 20 (DESIGN.md section 2)
+    assert height[0] == pytest.approx(20.0, abs=1e-9)  # released at y/M = 20 (the scene's release)
     # the puff rises at the mean flow minus the settling speed (turbulence adds no mean vertical velocity)
     v_t = settling_speed(46.5e-6, 8900.0)  # about 48.4 cm/s
     expected = 20.0 + (6.55 - v_t) * t[-1] / 0.0254
@@ -158,24 +166,34 @@ def test_help_exits_0(capsys):
 
 
 # ---------------------------------------------------------------------- progress bar
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
 def test_progress_is_quiet_off_a_terminal():
+    """A log file or a pipe gets nothing from the bar (the command's summary says how long it took)."""
     stream = io.StringIO()
-    with Progress(total=2.0, label="copper", stream=stream) as bar:
+    with bar(total=2.0, label="copper", stream=stream) as b:
         for t in (0.5, 1.0, 2.0):
-            bar.update(t)
-    assert stream.getvalue().count("\n") == 1 and stream.getvalue().startswith("copper: done in ")
+            advance_to(b, t)
+    assert stream.getvalue() == ""
 
 
 def test_progress_on_a_terminal_shows_bar_and_estimate():
-    stream = io.StringIO()
-    bar = Progress(total=4.0, label="x", stream=stream, live=True, min_interval=0.0)
-    bar.start -= 2.0  # pretend 2 s have passed
-    bar.update(1.0)
-    line = stream.getvalue()
-    assert line.startswith("\rx [") and "25%" in line and "elapsed" in line
-    assert bar.remaining() == pytest.approx(3 * bar.elapsed, rel=1e-3)  # a quarter done: three quarters left
-    bar.close(ok=False)
-    assert "stopped at 25%" in stream.getvalue()
+    """On a terminal: the label, the share done, the progress in the total's unit and the time left."""
+    stream = _Terminal()
+    with bar(total=4.0, label="x", unit="s", stream=stream) as b:
+        advance_to(b, 1.0)
+        b.refresh()
+        line = stream.getvalue().split("\r")[-1]
+        assert line.startswith("x:") and "25%" in line and "1/4 s" in line and "<" in line
+    assert stream.getvalue().endswith("\n")     # the last state stays on the terminal, ended by a newline
+
+
+def test_progress_refuses_an_empty_total():
+    with pytest.raises(ValueError, match="total"):
+        bar(total=0.0)
 
 
 def test_format_duration():
@@ -192,22 +210,15 @@ FIGURE_PARTICLES = 120
 def figures_run(tmp_path_factory):
     """``puffviz figures --particles 120 --out DIR`` (with collisions): (exit code, DIR, stdout, stderr)."""
     out = tmp_path_factory.mktemp("figures")
-    capture = pytest.MonkeyPatch()
-    stdout, stderr = io.StringIO(), io.StringIO()
-    capture.setattr("sys.stdout", stdout)
-    capture.setattr("sys.stderr", stderr)
-    try:
-        code = main(["figures", "--particles", str(FIGURE_PARTICLES), "--out", str(out)])
-    finally:
-        capture.undo()
-    return code, out, stdout.getvalue(), stderr.getvalue()
+    code, stdout, stderr = run_captured(["figures", "--particles", str(FIGURE_PARTICLES), "--out", str(out)])
+    return code, out, stdout, stderr
 
 
 def test_figures_writes_figs_1_to_4_and_the_collision_totals(figures_run):
     code, out, stdout, stderr = figures_run
     assert code == 0, stderr
     for name in ("fig1.png", "fig1-log.png", "fig2.png", "fig2-log.png", "fig3.png", "fig4.png",
-                 "collisions.txt", "collisions.json", "r11-theory-copper.csv"):
+                 "collisions.txt", "collisions.json", "r11-theory-copper.csv", "summary.md"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     assert "[8/8] copper with collisions" in stderr  # progress, run by run
     report = json.loads((out / "collisions.json").read_text())
@@ -228,6 +239,11 @@ def test_figures_writes_figs_1_to_4_and_the_collision_totals(figures_run):
         np.testing.assert_array_equal(on.statistics.time, off.statistics.time)
     text = (out / "collisions.txt").read_text()
     assert "49,769" in text and "42,307" in text and "not comparable" in text
+    # the summary table (what the README copies) holds the same totals, and the with / without ratios of <X²>
+    summary = (out / "summary.md").read_text()
+    for name, entry in report["scenes"].items():
+        assert f"| {name.replace('-', ' ')} | {entry['total_binary_collisions']:,} |" in summary
+    assert "What collisions do" in summary
 
 
 def test_figures_collision_total_matches_a_direct_run(figures_run):

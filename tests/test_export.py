@@ -11,7 +11,7 @@ import pytest
 pv = pytest.importorskip("pyvista")
 
 from puffviz import cli  # noqa: E402
-from puffviz.export import export_frames  # noqa: E402
+from puffviz.render.export import export_frames  # noqa: E402
 from puffviz.scenes import load_scene  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("single_numba_thread")

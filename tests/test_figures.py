@@ -1,15 +1,15 @@
 """Figures: they are drawn from loaded statistics, in the paper's units, and the PNGs are not blank."""
 
-import json
-
 import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from puffviz.figures import (CM2, MS, OriginCurve, ReferencePoints, calibration_time_origin, fig_dispersion, fig_r11,
-                             load_sl_points, save_figure, style_for)
-from puffviz.results import from_simulation, load_results, save_results
+from puffviz.analysis.figures import OriginCurve, fig_dispersion, fig_r11, save_figure, style_for
+from puffviz.analysis.reference import ReferencePoints, calibration_time_origin, sl_points
+from puffviz.analysis.results import from_simulation, load_results, save_results
+from puffviz.palette import REFERENCE_COLOR, SPECIES_COLORS
 from puffviz.scenes import load_scene
+from puffviz.units import CM2, MS
 
 
 def _run(name, particles=200):
@@ -100,31 +100,41 @@ def test_species_names_with_spaces_round_trip(runs, tmp_path):
 
 
 def test_shipped_reference_points_load():
-    points = load_sl_points(origin_y_over_m=None)
-    if points is None:
-        pytest.skip("assets/reference/snyder_lumley_hollow_glass_dispersion.csv is not there yet")
+    points = sl_points(origin_y_over_m=None)
     assert len(points.t) >= 5 and np.all(np.diff(points.t) > 0)
     assert points.t[0] == pytest.approx(25.429975e-3) and points.x2[0] == pytest.approx(0.131579e-4)
+    assert points.origin_y_over_m is None
 
 
-@pytest.mark.parametrize("content, expected", [
-    (None, None),
+@pytest.mark.parametrize("record, expected", [
+    ({}, None),
     ({"constants": {"decay_origin": 5.0, "decay_exponent": 1.2}}, None),   # xi0 is not the data's time origin
     ({"time_origin_y_over_m": 35.0}, 35.0),
-    ({"fit": {"y_ref_over_m": 27.5}}, 27.5),
-    ({"time_origin": {"y_over_m": 30}}, 30.0),
     ({"time_origin_y_over_m": "release"}, None),
+    ({"time_origin_y_over_m": 500.0}, None),
 ])
-def test_calibration_time_origin_read_defensively(content, expected, tmp_path):
-    path = tmp_path / "flow_calibration.json"
-    if content is not None:
-        path.write_text(json.dumps(content))
-    origin, note = calibration_time_origin(path)
+def test_calibration_time_origin_is_read_from_the_record(record, expected):
+    origin, note = calibration_time_origin(record)
     assert origin == expected and note
 
 
+def test_the_shipped_record_places_the_points_after_the_release():
+    """The shipped calibration counts the points from a station between y/M = 20 and 60 (its fitted y_ref)."""
+    origin, note = calibration_time_origin()
+    assert 20.0 < origin <= 60.0 and "calibration" in note
+    assert sl_points().origin_y_over_m == origin
+
+
+def test_copper_has_one_colour_in_the_figures(runs):
+    """The figures draw a species in the project's colour for it, the same as the 3-D view and the app."""
+    fig = fig_dispersion(runs)
+    lines = {l.get_label(): l for l in fig.axes[0].get_lines()}
+    assert lines["Copper"].get_color() == SPECIES_COLORS["copper"]
+    assert lines["Hollow glass"].get_color() == SPECIES_COLORS["hollow glass"]
+
+
 def test_r11_figure_draws_the_closed_form_per_station(runs, tmp_path):
-    from puffviz.theory import r11_at_station
+    from puffviz.analysis.theory import r11_at_station
     copper = runs["copper"]
     scene = load_scene("copper")
     theory = [r11_at_station(scene, y) for y in copper.statistics.station_y_over_m]
@@ -135,7 +145,7 @@ def test_r11_figure_draws_the_closed_form_per_station(runs, tmp_path):
         if i == 1:
             assert solid == []
             continue
-        assert len(solid) == 1 and solid[0].get_linestyle() == "-" and solid[0].get_color() == "black"
+        assert len(solid) == 1 and solid[0].get_linestyle() == "-" and solid[0].get_color() == REFERENCE_COLOR
         np.testing.assert_allclose(solid[0].get_xdata(), theory[i][0] * MS)
         np.testing.assert_allclose(solid[0].get_ydata(), theory[i][1])
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]

@@ -12,7 +12,8 @@ pytest.importorskip("pyvista")
 iio = pytest.importorskip("imageio.v3")
 
 from puffviz import cli  # noqa: E402
-from puffviz.movie import MovieError, render_movie  # noqa: E402
+from puffviz.render.frames import RenderError  # noqa: E402
+from puffviz.render.movie import render_movie  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("single_numba_thread")
 
@@ -103,8 +104,7 @@ def test_command_line_writes_the_movie(tmp_path, capsys):
     assert rc == 0
     assert frames_of(out).shape == (4, 96, 160, 3)
     captured = capsys.readouterr()
-    assert "4 frames 160x96" in captured.out
-    assert "cli.mp4" in captured.err            # the progress bar's final line
+    assert "4 frames 160x96" in captured.out and "cli.mp4" in captured.out
 
 
 @pytest.mark.parametrize("args, flag", [
@@ -145,7 +145,7 @@ def test_bad_output_paths(tmp_path, capsys):
         assert rc == 2 and "--out" in err and words in err and len(err.splitlines()) == 1, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "dir.mp4"]
     # a gif may be any even size; odd is refused
-    with pytest.raises(MovieError, match="even"):
+    with pytest.raises(RenderError, match="even"):
         render_movie("copper", tmp_path / "odd.gif", size=(161, 96), frames=2, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "dir.mp4"]
 
@@ -154,7 +154,7 @@ def test_bad_output_paths(tmp_path, capsys):
 def test_interrupt_or_error_leaves_no_file(tmp_path, monkeypatch, failure):
     """Ctrl-C (KeyboardInterrupt) or an error on the third frame: no movie, no temporary file, and an older movie
     of the same name is left as it was."""
-    from puffviz import view
+    from puffviz.render import view
     out = tmp_path / "movie.mp4"
     out.write_bytes(b"an older movie")
     calls = {"n": 0}

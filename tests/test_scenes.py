@@ -1,6 +1,7 @@
-"""The four Snyder & Lumley scenes and scene-file validation (DESIGN.md section 2).
+"""The four Snyder & Lumley scenes and scene-file validation.
 
-References: the release rules of DESIGN.md section 2 (lattice 20 x 32 x 20, gap one diameter so centre spacing
+References: the release rules of the paper's puffs as the scenes fix them (puffviz/scenes.py: lattice 20 x 32 x 20,
+gap one diameter so centre spacing
 2d, centre at y/M = 20, initial velocity = mean flow - terminal velocity, lateral period from the volume fraction
 alpha = N (pi/6) d³ / (W² H) = 0.0089 with H = 32 x 2d), recomputed here; the terminal velocity from the brentq
 force balance of tests/conftest.py; and, for bad files, the rule that the error names the field and the allowed
@@ -183,6 +184,35 @@ def test_bad_overrides_are_rejected():
         scene.with_changes(stations=(5.0,))
     with pytest.raises(SceneError, match="restitution"):
         scene.with_changes(restitution=1.5)
+
+
+def test_binary_scene_file_is_refused_like_any_bad_scene(tmp_path, capsys):
+    """A file that is not UTF-8 text (here: bytes of a PNG header and a lone 0xff) gives a SceneError naming the file
+    and the first bad byte, and the command line one line with exit status 2, not a UnicodeDecodeError."""
+    from puffviz.cli import main
+    path = tmp_path / "binary.toml"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe" + bytes(range(256)))
+    with pytest.raises(SceneError) as err:
+        load_scene(path)
+    message = str(err.value)
+    assert "binary.toml" in message and "not a text file" in message and "0x89" in message
+    assert main(["run", "--scene", str(path), "--out", str(tmp_path / "out")]) == 2
+    out = capsys.readouterr().err
+    assert "--scene" in out and "not a text file" in out and len(out.strip().splitlines()) == 1
+    assert "Traceback" not in out and "UnicodeDecodeError" not in out
+
+
+def test_every_shipped_scene_loads_and_builds():
+    """Every scene file in the package loads, validates and builds a Simulation of 125 of its particles (enough for
+    the small gas box to keep its period above four diameters; the scenes are package data, found through
+    importlib.resources)."""
+    names = list_scenes()
+    assert len(names) >= 7
+    for name in names:
+        scene = load_scene(name)
+        assert scene.name == name
+        small = scene.with_changes(particles=min(125, scene.release.count))
+        assert small.build().n_particles == small.release.count
 
 
 def test_unknown_scene_name_lists_the_known_ones():

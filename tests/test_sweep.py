@@ -4,7 +4,7 @@ for this module.
 What the results are compared against, and why the tolerances are what they are:
 
 - the same scenes built directly (``load_scene(...).with_changes(...)``, not through the sweep file) and run one by
-  one in this process with ``puffviz.cli.run_scene`` (what ``puffviz run`` does: ~10 ms chunks of ``advance``) on
+  one in this process with ``puffviz.analysis.run.run_scene`` (what ``puffviz run`` does: ~10 ms chunks) on
   numba's 2 threads. The engine is deterministic per seed and its sums do not depend on the thread count or on
   how often ``advance`` is called, so the workers' runs (one ``advance``, 1 thread) must be bitwise equal: any
   difference is a bug, not round-off;
@@ -29,8 +29,8 @@ from matplotlib.image import imread
 from scipy import stats
 
 from puffviz import sweep as sw
-from puffviz.cli import main, run_scene
-from puffviz.paths import ROOT
+from puffviz.analysis.run import run_scene
+from puffviz.cli import main
 from puffviz.scenes import SceneError, load_scene
 
 pytest.importorskip("distributed")
@@ -121,7 +121,7 @@ def _point_of(sweep, run):
 
 # ---------------------------------------------------------------------- the volume-fraction knob
 def test_volume_fraction_override_sets_the_lateral_period():
-    """alpha = N (pi/6) d³ / (W² H) with H the lattice height (DESIGN.md section 2), solved for W here; 1e-12
+    """alpha = N (pi/6) d³ / (W² H) with H the lattice height (the scenes' release rule), solved for W here; 1e-12
     relative (a square root of the same product)."""
     base = load_scene("copper")
     d = base.species[0].diameter
@@ -174,11 +174,25 @@ def test_ranges(tmp_path):
 
 
 def test_shipped_sweep_files_are_valid():
-    files = sorted((ROOT / "assets" / "sweeps").glob("*.toml"))
-    assert len(files) >= 2
-    for path in files:
-        sweep = sw.load_sweep(path)
+    """The example sweeps ship as package data and load by name."""
+    names = sw.list_sweeps()
+    assert {"copper-volume-fraction", "restitution"} <= set(names)
+    for name in names:
+        sweep = sw.load_sweep(name)
         assert sweep.runs and len(sweep.runs) == len(sweep.points) * len(sweep.seeds)
+        assert sweep.source == f"{name}.toml"
+
+
+def test_binary_or_unknown_sweep_file_is_refused(tmp_path, capsys):
+    path = tmp_path / "binary.toml"
+    path.write_bytes(b"[sweep]\nname = '\xff\xfe'\n")
+    with pytest.raises(sw.SweepError, match="binary.toml: not a text file"):
+        sw.load_sweep(path)
+    with pytest.raises(sw.SweepError, match="unknown sweep 'no-such-sweep'.*copper-volume-fraction"):
+        sw.load_sweep("no-such-sweep")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "not a text file" in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
 BAD_FILES = [
@@ -397,6 +411,7 @@ def test_killed_worker_loses_no_result_and_the_sweep_completes(client, tiny_file
             np.testing.assert_array_equal(arrays[field], np.asarray(getattr(ref[_point_of(sweep, run)], field)))
     assert rerun == len(killed["keys"])
     client.wait_for_workers(2, timeout=30)   # the nanny restarted it, for the tests after this one
+
 
 
 def _alive(pid):

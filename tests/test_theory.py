@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from puffviz.theory import r11_at_phase, r11_at_station, r11_model, station_model, stationary_variance
+from puffviz.analysis.theory import r11_at_phase, r11_at_station, r11_model, station_model, stationary_variance
 
 pytestmark = pytest.mark.usefixtures("single_numba_thread")
 
@@ -224,7 +224,7 @@ def test_station_constants_from_the_decay_law(terminal_speed):
     p = scene.params
     y = 41.0
     model = station_model(scene, y)
-    # the decay law written out (DESIGN.md section 1): V²/<u'²> = A (y/M - xi0)^n, eps = -V dk/dy
+    # the decay law written out: V²/<u'²> = A (y/M - xi0)^n, eps = -V dk/dy
     s = y - p.decay_origin
     var_lat = p.mean_flow ** 2 / (p.decay_lateral * s ** p.decay_exponent)
     var_str = p.mean_flow ** 2 / (p.decay_streamwise * s ** p.decay_exponent)

@@ -13,7 +13,8 @@ import pytest
 
 pv = pytest.importorskip("pyvista")
 
-from puffviz.view import PuffView, binary_collisions, check_size, nice_step, parse_size  # noqa: E402
+from puffviz.render.frames import check_size, parse_size  # noqa: E402
+from puffviz.render.view import PuffView, binary_collisions, nice_step  # noqa: E402
 
 M = 0.0254
 
@@ -114,6 +115,29 @@ def test_species_and_speed_colouring():
     # viridis: the top of the scale is bright yellow-green, the bottom dark blue-violet
     assert np.median(rpix[:, 1]) > 150 and np.median(rpix[:, 1]) > np.median(lpix[:, 1]) + 60
     assert np.median(lpix[:, 2]) > np.median(lpix[:, 1])
+
+
+def test_species_colours_are_the_projects_and_the_bar_is_pyvistas():
+    """The colour bar is the one pyvista's add_scalar_bar made (the plotter lists it), and its lookup table gives
+    each species the project's colour (puffviz.palette: copper is the same orange in the figures and the app)."""
+    from puffviz.palette import SPECIES_COLORS, rgb
+    with bare_view(color_by="species", species_names=["copper", "hollow glass"]) as view:
+        view.update(make_snapshot(n=50)).render()
+        assert view.scalar_bar in list(view.plotter.scalar_bars.values())
+        lut = view.scalar_bar.GetLookupTable()
+        for index, name in enumerate(["copper", "hollow glass"]):
+            drawn = np.array(lut.GetTableValue(index)[:3])
+            np.testing.assert_allclose(drawn, rgb(SPECIES_COLORS[name]), atol=1.5 / 255)
+        # switched to speed, the bar draws the whole continuous scale with numbers, not the two species' colours:
+        # count the distinct colours in the bar's strip of the picture
+        view.set_color_by("speed")
+        img = view.update(make_snapshot(n=50, velocity=np.random.default_rng(1).normal(size=(50, 3)))).screenshot()
+        assert view.scalar_bar.GetDrawTickLabels() and not view.scalar_bar.GetDrawAnnotations()
+        x0, y0 = view.scalar_bar.GetPositionCoordinate().GetComputedDisplayValue(view.views[0].renderer)
+        width = int(view.scalar_bar.GetWidth() * 320 * view.scalar_bar.GetBarRatio())
+        strip = img[::-1][y0 + 5:y0 + int(0.6 * 240), x0 + 1:x0 + max(2, width - 1)][::-1]
+        colours = {tuple(c) for c in strip.reshape(-1, 3)}
+        assert len(colours) > 20, len(colours)
 
 
 def test_update_changes_arrays_in_place_and_follows_the_puff():

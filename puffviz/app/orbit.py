@@ -1,0 +1,52 @@
+"""The streamed 3-D picture as a Panel component: an image that reports drags and wheel turns back to Python."""
+
+from __future__ import annotations
+
+import param
+from panel.custom import JSComponent
+
+DRAG_DEGREES_PER_PIXEL = 0.4
+WHEEL_ZOOM_PER_UNIT = 0.0015     # zoom x exp(-delta x this): one wheel notch (100) is about 14 %
+
+
+class OrbitImage(JSComponent):
+    """The streamed 3-D picture; dragging on it orbits the camera and the mouse wheel zooms.
+
+    The browser adds up pointer movement and wheel steps and sends them at most every 50 ms as ``drag``
+    [dx px, dy px, n] and ``wheel`` [delta, n] (n counts the messages, so equal deltas still trigger).
+    """
+
+    src = param.String(default="", doc="the picture as a data: URL")
+    drag = param.List(default=[0.0, 0.0, 0], doc="pixels dragged since the last message, and a message count")
+    wheel = param.List(default=[0.0, 0], doc="wheel delta since the last message, and a message count")
+
+    _esm = """
+export function render({ model }) {
+  const img = document.createElement('img');
+  img.alt = '3-D view of the puff (drag to orbit, wheel to zoom)';
+  img.draggable = false;
+  img.style.cssText = 'width: 100%; height: auto; display: block; cursor: grab; touch-action: none;';
+  if (model.src) { img.src = model.src; }
+  model.on('src', () => { img.src = model.src; });
+  let last = null, dx = 0, dy = 0, dw = 0, n = 0, timer = null;
+  const flush = () => {
+    timer = null;
+    if (dx || dy) { n += 1; model.drag = [dx, dy, n]; dx = 0; dy = 0; }
+    if (dw) { n += 1; model.wheel = [dw, n]; dw = 0; }
+  };
+  const soon = () => { if (timer === null) { timer = setTimeout(flush, 50); } };
+  img.addEventListener('pointerdown', (e) => {
+    last = [e.clientX, e.clientY]; img.setPointerCapture(e.pointerId); img.style.cursor = 'grabbing';
+    e.preventDefault();
+  });
+  img.addEventListener('pointermove', (e) => {
+    if (last === null) { return; }
+    dx += e.clientX - last[0]; dy += e.clientY - last[1]; last = [e.clientX, e.clientY]; soon();
+  });
+  const up = () => { last = null; img.style.cursor = 'grab'; };
+  img.addEventListener('pointerup', up);
+  img.addEventListener('pointercancel', up);
+  img.addEventListener('wheel', (e) => { e.preventDefault(); dw += e.deltaY; soon(); }, { passive: false });
+  return img;
+}
+"""

@@ -1,0 +1,86 @@
+"""Serving the app: the page of one browser session, configured from its URL, and the server of ``puffviz app``.
+
+``panel serve apps/puff.py`` and ``puffviz app`` serve the same :func:`page` at ``/puff``. The URL's query sets the
+first run, e.g. ``/puff?scene=hollow-glass&particles=4000&compare=true&play=true``; the names are those of
+:data:`URL_PARAMETERS`. Panel parses the query (``pn.state.location``, numbers and JSON values such as ``true``)
+and every value is checked by its parameter's own bounds; a value a parameter refuses is named in a message on the
+page and the default is used. Afterwards the URL follows the controls (``pn.state.location.sync``), so the address
+of a page always reproduces its settings.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import panel as pn
+import param
+
+from .page import PuffApp
+
+URL_PARAMETERS = {"scene": "scene", "particles": "particles", "collisions": "collisions", "compare": "compare",
+                  "restitution": "e", "tangential_restitution": "beta", "seed": "seed", "speed": "speed",
+                  "color_by": "color_by", "playing": "play"}
+ROUTE = "puff"
+TITLE = "puffviz"
+# a closed tab is noticed within about two seconds, which stops that tab's worker (Bokeh's defaults take up to
+# ~30 s, during which a playing tab would go on computing)
+SESSION_CHECK_MS = 1000
+SESSION_LIFETIME_MS = 1000
+
+
+def url_settings(query: dict) -> tuple:
+    """({parameter: value}, [problem, ...]) from a parsed URL query: each value is checked by a copy of the app's
+    own parameter, so that nothing is built before the values are known."""
+    checker = type("PuffApp", (param.Parameterized,),
+                   {name: copy.copy(PuffApp.param[name]) for name in URL_PARAMETERS})()
+    given, problems = {}, []
+    for name, key in URL_PARAMETERS.items():
+        if key not in query:
+            continue
+        value = query[key]
+        try:
+            setattr(checker, name, value)
+        except ValueError as err:
+            problems.append(f"URL parameter {key}={value!r}: {err} The default is used.")
+        else:
+            given[name] = value
+    return given, problems
+
+
+def app_from_url(query: dict) -> PuffApp:
+    """An app with the settings of a parsed URL query; each refused value named in a warning on the page."""
+    given, problems = url_settings(query)
+    app = PuffApp(**given)
+    for text in problems:
+        app.message(text, "warning")
+    return app
+
+
+def page():
+    """The served page of one session: an app configured from the URL, in its template."""
+    pn.extension(notifications=False, sizing_mode="stretch_width")
+    location = pn.state.location
+    app = app_from_url(location.query_params if location is not None else {})
+    if location is not None:
+        location.sync(app, URL_PARAMETERS, on_error=lambda refused: None)   # refused values were named above
+        # the browser reports its own address once the page has loaded: then write the values in use over it, so
+        # that a refused value does not stay in the address bar
+        pn.state.onload(lambda: location.update_query(**url_query(app)))
+    return app.page()
+
+
+def url_query(app: PuffApp) -> dict:
+    """The app's settings as URL query values (the way ``pn.state.location.sync`` writes them)."""
+    out = {}
+    for name, key in URL_PARAMETERS.items():
+        value = app.param[name].serialize(getattr(app, name))
+        out[key] = value if isinstance(value, str) else json.dumps(value)
+    return out
+
+
+def serve(port: int = 5006, address: str | None = None, show: bool = False, allow_origin=None):
+    """Serve :func:`page` at ``/puff`` on ``port`` until interrupted (``puffviz app``)."""
+    pn.serve({ROUTE: page}, port=port, address=address, show=show, title=TITLE, websocket_origin=allow_origin,
+             liveness=True, check_unused_sessions_milliseconds=SESSION_CHECK_MS,
+             unused_session_lifetime_milliseconds=SESSION_LIFETIME_MS)

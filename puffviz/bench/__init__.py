@@ -1,0 +1,74 @@
+"""``puffviz bench``: the speed and work-precision report, written to a folder.
+
+    puffviz bench [--out DIR] [--quick] [--sections copper,drag-refresh]
+
+writes ``report.md`` (every section in full, with its PNG plots: the measurement log), ``summary.md`` (one table of
+the headline numbers, the source of the README's speed table) and ``results.json`` (the raw numbers).
+
+    framework.py      Config, SectionResult, repeated timings (median and spread), tables, the report
+    copper.py         copper without collisions: cold start and warm run, where the time goes
+    drag_refresh.py   the error of holding the drag factor fixed against solve_ivp, and its cost
+    movie.py          frames per second of ``puffviz movie``, and the share of time simulating
+    collisions.py     copper with collisions: cold and warm, events per second
+    neighbours.py     the engine's neighbour search against cKDTree and freud
+    scaling.py        time per simulated second from 10^3 to 10^6 particles
+    totals.py         what sets the collision total (volume fraction, turbulence, seed)
+    sweep.py          the same sweep on 1 and 2 local Dask workers
+    app.py            the app in Chromium (browser.py drives it): view rate, first frame, latency, plot lag
+
+A new measurement is a new module with one ``section_NAME(cfg) -> SectionResult`` and a line in :data:`SECTIONS`.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+from .app import section_app
+from .collisions import section_collisions
+from .copper import section_copper
+from .drag_refresh import section_drag_refresh
+from .framework import BenchError, Config, SectionResult, write_report
+from .movie import section_movie
+from .neighbours import section_neighbours
+from .scaling import section_scaling
+from .sweep import section_sweep
+from .totals import section_totals
+
+SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
+    "copper": ("the copper scene without collisions: cold and warm wall time", section_copper),
+    "drag-refresh": ("drag refresh interval: error against solve_ivp and cost", section_drag_refresh),
+    "movie": ("puffviz movie: frames per second at 1280x720, share of time simulating", section_movie),
+    "collisions": ("the copper scene with collisions: cold and warm, events per second", section_collisions),
+    "neighbours": ("neighbour search: the engine's cell grid against cKDTree and freud", section_neighbours),
+    "scaling": ("time per simulated second from 10^3 to 10^6 particles", section_scaling),
+    "totals": ("what sets the copper collision total: volume fraction, turbulence, seed", section_totals),
+    "sweep": ("the same sweep on 1 and 2 local Dask workers: speed-up, overhead per run", section_sweep),
+    "app": ("the app in Chromium: view updates per second, first frame, control latency, plot lag", section_app),
+}
+
+
+def run_bench(out, quick: bool = False, sections=None, log=print) -> dict:
+    """Run the chosen sections (default: all) and write the report into the folder ``out``.
+
+    Returns {section key: SectionResult}. BenchError for an unknown section, before anything runs.
+    """
+    out = Path(out)
+    keys = list(SECTIONS) if sections is None else list(sections)
+    unknown = [k for k in keys if k not in SECTIONS]
+    if unknown or not keys:
+        raise BenchError(f"unknown section(s) {unknown or keys}; known: {','.join(SECTIONS)}")
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = Config(out=out, quick=quick, log=log)
+    results = {}
+    t0 = time.perf_counter()
+    for k in keys:
+        log(f"bench: {k} — {SECTIONS[k][0]}")
+        ts = time.perf_counter()
+        results[k] = SECTIONS[k][1](cfg)
+        results[k].data["section_wall_s"] = time.perf_counter() - ts
+    write_report(out, results, quick, time.perf_counter() - t0)
+    log(f"bench: wrote {out / 'report.md'}, {out / 'summary.md'}, {out / 'results.json'} and "
+        f"{', '.join(f for k in keys for f in results[k].figures)}")
+    return results

@@ -1,0 +1,237 @@
+"""Driving the served app in a real browser: the server in its own process, Chromium through Playwright, and a
+probe that records, with the page's own clock, what the page shows.
+
+The probe records every change of the 3-D picture (a new JPEG in the image), every change of the readouts (which
+carry the frame's number, simulated time, status, camera and colour) and of the plotted time series (the last time
+in its Bokeh data source). The ``app`` bench section (:mod:`.app`) and the browser tests use these pieces.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+
+import numpy as np
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+# with ``panel serve``: sessions whose tab has closed are destroyed (and their worker stopped) within about two
+# seconds (``puffviz app`` sets the same itself)
+SESSION_FLAGS = ["--check-unused-sessions", "1000", "--unused-session-lifetime", "1000"]
+
+
+def chromium_executable() -> str | None:
+    """Debian's Chromium (``playwright install`` is not needed), or None."""
+    for name in ("chromium", "chromium-browser"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return "/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def launch_chromium():
+    """A headless Chromium through Playwright: yields the Browser."""
+    from playwright.sync_api import sync_playwright
+    exe = chromium_executable()
+    if exe is None:
+        raise RuntimeError("Chromium is not installed (apt-get install chromium)")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+class ServedApp:
+    """The app served in a child process on a free port: ``puffviz app``, or ``panel serve APP_FILE`` when
+    ``app_file`` is given (e.g. the checkout's apps/puff.py); ``url(query)`` for the page.
+
+    ``start_s``: from starting the process to the server answering ``/liveness``.
+    """
+
+    def __init__(self, app_file=None, timeout: float = 90.0, env: dict | None = None, log_path=None, cwd=None):
+        self.port = free_port()
+        self.started_at = time.perf_counter()
+        if app_file is None:
+            cmd = [sys.executable, "-m", "puffviz", "app", "--port", str(self.port), "--address", "127.0.0.1"]
+        else:
+            cmd = [sys.executable, "-m", "panel", "serve", str(app_file), "--port", str(self.port), "--address",
+                   "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{self.port}", "--liveness", *SESSION_FLAGS]
+        self._log = open(log_path, "wb") if log_path else subprocess.DEVNULL
+        self.proc = subprocess.Popen(cmd, cwd=cwd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env={**os.environ, **(env or {})})
+        end = time.monotonic() + timeout
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"panel serve exited with status {self.proc.returncode}")
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/liveness", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            if time.monotonic() > end:
+                self.close()
+                raise TimeoutError(f"panel serve did not answer within {timeout} s")
+            time.sleep(0.1)
+        self.start_s = time.perf_counter() - self.started_at
+
+    def url(self, query: str = "") -> str:
+        return f"http://127.0.0.1:{self.port}/puff" + (f"?{query}" if query else "")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        if self._log is not subprocess.DEVNULL:
+            self._log.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+PROBE_JS = r"""
+() => {
+  if (window.__puff) return;
+  const P = window.__puff = {img: [], ro: [], plot: [], input: [], els: {}};
+  const deepFind = (root, sel) => {
+    const hit = root.querySelector(sel);
+    if (hit) return hit;
+    for (const n of root.querySelectorAll('*')) {
+      if (n.shadowRoot) { const r = deepFind(n.shadowRoot, sel); if (r) return r; }
+    }
+    return null;
+  };
+  P.find = (key, sel) => {
+    let el = P.els[key];
+    if (!el || !el.isConnected) { el = P.els[key] = deepFind(document, sel); }
+    return el;
+  };
+  for (const type of ['pointerdown', 'keydown', 'click']) {
+    document.addEventListener(type, () => P.input.push([type, performance.now()]), true);
+  }
+  let lastSrc = null, lastSeq = null, lastPlot = null;
+  const tick = () => {
+    const now = performance.now();
+    let img = P.els.img;
+    if (!img || !img.isConnected) {
+      const host = P.find('view', '.puff-view3d');
+      img = P.els.img = host ? (deepFind(host.shadowRoot || host, 'img') || deepFind(host, 'img')) : null;
+    }
+    if (img) {
+      const src = img.getAttribute('src') || '';
+      const key = src.length + ':' + src.slice(-48);
+      if (key !== lastSrc) { lastSrc = key; P.img.push(now); }
+    }
+    const ro = P.find('ro', '.readout[data-seq]');
+    if (ro && ro.dataset.seq !== lastSeq) {
+      lastSeq = ro.dataset.seq;
+      P.ro.push([now, Number(ro.dataset.seq), Number(ro.dataset.run), Number(ro.dataset.t), ro.dataset.status,
+                 Number(ro.dataset.azimuth), ro.dataset.colorBy, ro.dataset.labels, ro.dataset.collisions]);
+    }
+    let tPlot = null;
+    if (window.Bokeh) {
+      for (const doc of window.Bokeh.documents) {
+        const src = doc.get_model_by_name('puff-timeseries');
+        if (src) { const t = src.data.t; tPlot = t && t.length ? Number(t[t.length - 1]) : -1; break; }
+      }
+    }
+    if (tPlot !== null && tPlot !== lastPlot) { lastPlot = tPlot; P.plot.push([now, tPlot]); }
+  };
+  P.timer = setInterval(tick, 5);
+}
+"""
+
+
+class PageProbe:
+    """Records, in the page, picture changes, readout changes and plot data changes (see the module docstring)."""
+
+    def __init__(self, page):
+        self.page = page
+        page.evaluate(PROBE_JS)
+
+    def now(self) -> float:
+        return float(self.page.evaluate("performance.now()"))
+
+    def data(self) -> dict:
+        return self.page.evaluate("({img: window.__puff.img, ro: window.__puff.ro, plot: window.__puff.plot, "
+                                  "input: window.__puff.input})")
+
+    def readout(self) -> dict | None:
+        ro = self.data()["ro"]
+        if not ro:
+            return None
+        now, seq, run, t, status, az, color, labels, coll = ro[-1]
+        return dict(at=now, seq=seq, run=run, t=t, status=status, azimuth=az, color_by=color,
+                    labels=labels.split("|") if labels else [],
+                    collisions=[int(c) for c in coll.split("|")] if coll else [])
+
+    def wait_readout(self, condition, timeout: float = 30.0, after: float | None = None) -> dict:
+        """Poll until the latest readout satisfies ``condition``; the first readout (at or after the page time
+        ``after``, ms) that did is returned."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for rec in self.data()["ro"]:
+                now, seq, run, t, status, az, color, labels, coll = rec
+                if after is not None and now < after:
+                    continue
+                r = dict(at=now, seq=seq, run=run, t=t, status=status, azimuth=az, color_by=color,
+                         labels=labels.split("|") if labels else [],
+                         collisions=[int(c) for c in coll.split("|")] if coll else [])
+                if condition(r):
+                    return r
+            time.sleep(0.02)
+        raise TimeoutError(f"the readouts did not show the expected state within {timeout} s "
+                           f"(last: {self.readout()})")
+
+    def last_input(self) -> float:
+        inputs = self.data()["input"]
+        return float(inputs[-1][1]) if inputs else float("nan")
+
+    def view_rate(self, t0: float, t1: float) -> float:
+        """Picture changes per second between page times t0 and t1 (ms)."""
+        img = np.array(self.data()["img"])
+        n = int(np.sum((img >= t0) & (img <= t1)))
+        return n / ((t1 - t0) / 1000.0)
+
+    def plot_lags(self, sample_interval_ms: float, t0: float, t1: float) -> np.ndarray:
+        """Seconds from each new readout time (between page times t0 and t1) until the plot held its samples."""
+        d = self.data()
+        plot = np.array([p for p in d["plot"]], float).reshape(-1, 2)
+        lags = []
+        for rec in d["ro"]:
+            at, t_s = rec[0], rec[3]
+            if not t0 <= at <= t1 or rec[4] != "running":
+                continue
+            need = np.floor(t_s * 1000.0 / sample_interval_ms + 1e-9) * sample_interval_ms - 1e-6
+            ok = plot[plot[:, 1] >= need]
+            if len(ok) == 0:
+                continue
+            lags.append(max(0.0, (ok[0, 0] - at) / 1000.0))
+        return np.array(lags)
+
+
+def click(page, label: str):
+    """Click the page's button named ``label``."""
+    page.get_by_role("button", name=label).click()

@@ -1,0 +1,159 @@
+"""Running a scene and watching it: one puff or two advanced together, and the one observation loop.
+
+Every front end runs a scene the same way::
+
+    puffs = Puffs(scene, compare=True)          # the Simulation(s): compare = without and with collisions, one seed
+    observe(puffs, times, writers)              # at each time t: advance every puff to t, then give one
+                                                # Observation (t, the simulations, their snapshots) to each writer
+    # observe() closes the writers at the end: a movie encodes its last frame, an export writes its .pvd
+
+The engine knows nothing of observation (it advances to the times it is given, and its statistics do not depend on
+how often it is stopped), so the caller chooses the times: equal steps of simulated time for a movie or an export,
+10 ms chunks for a progress bar, a frame budget for the app. The writers are:
+
+- :class:`puffviz.render.movie.FrameWriter`: a 3-D picture per observation, into an mp4 or gif;
+- :class:`puffviz.render.export.VtkWriter`: the particles as VTK PolyData, one file per observation;
+- :class:`puffviz.analysis.run.Displacement`: <X²> counted from the positions at the first observation;
+- :class:`puffviz.analysis.calibration.Trajectories`: lateral positions and velocities over time;
+- the app's worker (:mod:`puffviz.app.worker`) observes one time per frame with its own frame builder.
+
+The engine's own statistics (``Simulation.statistics()``, sampled on the fixed grid ``Params.sample_interval``) need
+no writer: they are complete whatever the observation times.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Iterable
+
+from .progress import advance_to, bar
+
+LABEL_WITHOUT = "without collisions"
+LABEL_WITH = "with collisions"
+
+
+def puff_scenes(scene, collisions: bool | None = None, compare: bool = False) -> tuple:
+    """(scenes, labels): the scene without and with collisions (``compare``), else once with ``collisions``
+    (None: as the scene says). Same seed throughout, so compare shows the effect of collisions alone."""
+    if compare:
+        if collisions is not None:
+            raise ValueError("compare shows both without and with collisions; leave out collisions")
+        return [scene.with_changes(collisions=False), scene.with_changes(collisions=True)], [LABEL_WITHOUT, LABEL_WITH]
+    on = scene.params.collisions if collisions is None else bool(collisions)
+    return [scene.with_changes(collisions=on)], [LABEL_WITH if on else LABEL_WITHOUT]
+
+
+class Observation:
+    """What a writer gets: the puffs at ``time`` (s). ``snapshots()`` are taken once, on first use, and shared."""
+
+    def __init__(self, puffs: "Puffs", time_s: float):
+        self.puffs = puffs
+        self.time = time_s
+        self._snapshots = None
+
+    @property
+    def sims(self) -> list:
+        return self.puffs.sims
+
+    def snapshots(self) -> list:
+        """One ``engine.Snapshot`` per puff, in the order of ``puffs.labels``."""
+        if self._snapshots is None:
+            t0 = time.perf_counter()
+            self._snapshots = [sim.snapshot() for sim in self.puffs.sims]
+            self.puffs.snapshot_s += time.perf_counter() - t0
+        return self._snapshots
+
+
+class Writer:
+    """What :func:`observe` calls: ``write(observation)`` at each time, then ``close()`` once at the end, or
+    ``abort()`` instead when the loop failed (free what is held, finish nothing)."""
+
+    def write(self, observation: Observation) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def abort(self) -> None:
+        pass
+
+
+class Puffs:
+    """The simulations of :func:`puff_scenes`, built at once and advanced together.
+
+    ``scenes``, ``labels`` and ``sims`` are in viewport order (compare: without collisions first). Wall time (s)
+    is kept per part: ``build_s`` (building, which includes numba's compilation when its cache is cold),
+    ``advance_s`` (the engine's ``advance``) and ``snapshot_s``.
+    """
+
+    def __init__(self, scene, collisions: bool | None = None, compare: bool = False):
+        self.scene = scene
+        self.compare = bool(compare)
+        self.scenes, self.labels = puff_scenes(scene, collisions, compare)
+        t0 = time.perf_counter()
+        self.sims = [s.build() for s in self.scenes]
+        self.build_s = time.perf_counter() - t0
+        self.advance_s = 0.0
+        self.snapshot_s = 0.0
+
+    @property
+    def time(self) -> float:
+        return self.sims[0].time
+
+    def advance(self, t_end: float) -> "Puffs":
+        """Every simulation to the absolute time ``t_end`` (s)."""
+        t0 = time.perf_counter()
+        for sim in self.sims:
+            sim.advance(float(t_end))
+        self.advance_s += time.perf_counter() - t0
+        return self
+
+    def observe(self, t: float, writers: Iterable[Writer] = ()) -> Observation:
+        """Advance to ``t`` (s; no-op at the current time) and give the Observation to each writer in turn."""
+        if t != self.time:
+            self.advance(t)
+        observation = Observation(self, float(t))
+        for w in writers:
+            w.write(observation)
+        return observation
+
+    def statistics(self) -> list:
+        return [sim.statistics() for sim in self.sims]
+
+    def events(self) -> list:
+        """Events each simulation has processed so far: {"collisions": binary collisions, "own_events": eddy
+        changes and drag refreshes} (from ``Simulation.counters``)."""
+        return [{"collisions": sim.counters["collisions"], "own_events": sim.counters["own_events"]}
+                for sim in self.sims]
+
+
+def observe(puffs: Puffs, times, writers: Iterable[Writer] = (), *, label: str | None = None,
+            count: bool = False, stream=None, progress: bool = True, stop=None) -> Puffs:
+    """Observe ``puffs`` at each of ``times`` (s, increasing) with every writer, then close the writers.
+
+    A progress bar (label ``label``, on ``stream``) counts simulated seconds, or observations if ``count``; it needs
+    a sized ``times`` (a generator of times runs without one). ``stop(observation)`` true ends the loop early.
+    When the loop fails the writers are aborted instead of closed, and the error goes on to the caller.
+    """
+    writers = list(writers)
+    sized = hasattr(times, "__len__") and len(times) > 0
+    total = (len(times) if count else float(times[-1])) if sized else 0.0
+    show = progress and sized and total > 0
+    try:
+        with bar(total if show else 1.0, label=label or puffs.scene.name, unit="" if count else "s",
+                 stream=stream, enabled=show) as b:
+            for k, t in enumerate(times):
+                observation = puffs.observe(t, writers)
+                advance_to(b, k + 1 if count else float(t))
+                if stop is not None and stop(observation):
+                    break
+    except BaseException:
+        for w in writers:
+            try:
+                w.abort()
+            except Exception:   # the loop's error matters, not a writer's complaint about it
+                pass
+        raise
+    for w in writers:
+        w.close()
+    return puffs
