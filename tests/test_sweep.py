@@ -414,6 +414,50 @@ def test_killed_worker_loses_no_result_and_the_sweep_completes(client, tiny_file
 
 
 
+def test_a_result_lost_with_its_worker_is_computed_again(client, tiny_file, reference, tmp_path):
+    """A run that has finished on a worker but whose result the driver has not fetched yet, when that worker dies:
+    Dask computes it again, and the driver must wait for it instead of reporting the run failed. Made
+    deterministic: after the first result is stored, wait until another task's result sits in a worker's memory,
+    kill that worker, and hold the driver until its client has heard of the loss (so that the future is no longer
+    "finished" when the driver gets to it)."""
+    sweep = sw.load_sweep(tiny_file)
+    killed = {}
+
+    def kill_a_worker_holding_a_result(run, path):
+        if killed:
+            return
+        mine = sw.TASK_PREFIX + run.key
+        deadline = time.time() + 30
+        held = {}
+        while not held and time.time() < deadline:
+            held = {str(k): w for k, w in client.who_has().items() if str(k).startswith(sw.TASK_PREFIX)
+                    and str(k) != mine and w and not sw.run_path(tmp_path, str(k)[len(sw.TASK_PREFIX):]).exists()}
+            time.sleep(0.005)
+        assert held, "no finished result waited in a worker's memory"
+        key, workers = sorted(held.items())[0]
+        pid = client.run(os.getpid, workers=list(workers))[workers[0]]
+        killed.update(pid=pid, key=key)
+        os.kill(pid, signal.SIGKILL)
+        # hold the driver until this client has heard that the result is gone (its future is then "lost", or
+        # "pending" again while the task is recomputed)
+        deadline = time.time() + 20
+        while time.time() < deadline and client.futures[key].status == "finished":
+            time.sleep(0.002)
+        killed["status"] = client.futures[key].status
+
+    report = sw.run_sweep(sweep, tmp_path, client=client, stream=_Sink(), on_result=kill_a_worker_holding_a_result)
+    assert killed and killed["status"] != "finished"
+    assert report.failed == [] and report.computed == 12
+    ref, _ = reference
+    for run in sweep.runs:
+        arrays, meta = sw.load_run(sw.run_path(tmp_path, run.key))
+        if sw.TASK_PREFIX + run.key == killed["key"]:
+            assert meta["pid"] != killed["pid"]   # its lost result was computed again elsewhere
+        for field in ("lateral_dispersion", "lateral_velocity_variance", "r11", "collisions"):
+            np.testing.assert_array_equal(arrays[field], np.asarray(getattr(ref[_point_of(sweep, run)], field)))
+    client.wait_for_workers(2, timeout=30)
+
+
 def _alive(pid):
     try:
         os.kill(pid, 0)

@@ -5,7 +5,9 @@ this process. The driver (:func:`run_sweep`) submits the runs, stores each as it
 failures without stopping the others, and at the end aggregates the folder (:mod:`.aggregate`).
 
 Worker deaths: a task whose worker dies is rescheduled by Dask; after :data:`ALLOWED_FAILURES` deaths it is reported
-as failed (the scheduler's ``allowed-failures``, set on a local cluster). A task that raises is not retried: the engine is deterministic, so a rerun of
+as failed (the scheduler's ``allowed-failures``, set on a local cluster). A task that had finished on a worker
+that died before its result was fetched is computed again by Dask as well: the driver waits for the new result
+rather than reporting the run failed. A task that raises is not retried: the engine is deterministic, so a rerun of
 the same scene and seed raises the same error.
 """
 
@@ -20,6 +22,7 @@ import socket
 import sys
 import time
 import traceback
+from concurrent.futures import CancelledError
 from pathlib import Path
 from typing import Callable
 
@@ -260,23 +263,25 @@ def _compute(client, sweep, out, pending, report, n_done, total, stream, on_resu
     try:
         for fut in completed:
             run = futures[fut]
-            if fut.status == "finished":
-                try:
-                    result = fut.result()
-                except Exception as err:  # the result could not be fetched (its worker died meanwhile, ...)
-                    _fail(report, sweep, run, err, progress)
-                else:
-                    path = save_run(out, run, result, sweep.name, sweep.label(run.point))
-                    report.computed += 1
-                    report.task_times_s.append(float(result["info"]["wall_time_s"]))
-                    progress.advance()
-                    if on_result is not None:
-                        on_result(run, path)
-            elif fut.status == "cancelled":
+            try:
+                result = fut.result()
+            except CancelledError:
                 _fail(report, sweep, run, RuntimeError("the task was cancelled (its scheduler or client went away)"),
                       progress)
+            except Exception as err:
+                if fut.status != "error":
+                    # the result was lost with its worker after the task finished (the status then is "lost" or
+                    # "pending"): Dask computes the task again, so wait for it once more instead of giving up on it
+                    completed.add(fut)
+                    continue
+                _fail(report, sweep, run, err, progress, fut.traceback())
             else:
-                _fail(report, sweep, run, fut.exception(), progress, fut.traceback())
+                path = save_run(out, run, result, sweep.name, sweep.label(run.point))
+                report.computed += 1
+                report.task_times_s.append(float(result["info"]["wall_time_s"]))
+                progress.advance()
+                if on_result is not None:
+                    on_result(run, path)
             del futures[fut]
             fut.release()
     except BaseException:   # KeyboardInterrupt, or an error in on_result: stop the rest, keep what is stored
