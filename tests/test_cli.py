@@ -244,6 +244,15 @@ def test_figures_writes_figs_1_to_4_and_the_collision_totals(figures_run):
     for name, entry in report["scenes"].items():
         assert f"| {name.replace('-', ' ')} | {entry['total_binary_collisions']:,} |" in summary
     assert "What collisions do" in summary
+    # its <X²> ratio for copper, recomputed here from the stored runs: each puff's passage of y/M 171 from its mean
+    # height, <X²> interpolated there
+    ratios = []
+    for folder in ("copper", "copper-collisions"):
+        st = load_results(out / "runs" / folder).statistics
+        t171 = np.interp(171 * 0.0254, st.mean_height[:, 0], st.time)
+        ratios.append(np.interp(t171, st.time, st.lateral_dispersion[:, 0]))
+    row = [line for line in summary.splitlines() if line.startswith("| copper |")][-1]
+    assert row.split("|")[2].strip() == f"{ratios[1] / ratios[0]:.2f}"
 
 
 def test_figures_collision_total_matches_a_direct_run(figures_run):

@@ -235,7 +235,7 @@ def _at(stats, t: float, column) -> float:
 def collision_effects(off, on, y_over_m: float = 171.0, t_variance: float = 0.1, t_mean_from: float = 0.05) -> dict:
     """Ratios with / without collisions of the first species of two runs of one scene:
     <X²> when each puff passes ``y_over_m``; <u_p²> at ``t_variance`` and its mean over t >= ``t_mean_from``; the R11
-    integral time (the integral of R11 over the lag window, trapezoidal) at each station."""
+    integral time (the integral of R11 over the lags both runs reached, trapezoidal) at each station."""
     out = {}
     x2 = [_at(r.statistics, passage_time(r, y_over_m), r.statistics.lateral_dispersion[:, 0]) for r in (off, on)]
     out["x2_at_passage"] = x2[1] / x2[0]
@@ -244,11 +244,15 @@ def collision_effects(off, on, y_over_m: float = 171.0, t_variance: float = 0.1,
     means = [float(np.mean(r.statistics.lateral_velocity_variance[r.statistics.time >= t_mean_from, 0]))
              for r in (off, on)]
     out["up2_mean"] = means[1] / means[0]
-    integral = []
-    for r in (off, on):
-        st = r.statistics
-        integral.append([float(np.trapezoid(st.r11[i, :, 0], st.lag)) for i in range(len(st.station_y_over_m))])
-    out["r11_integral"] = [b / a if a else math.nan for a, b in zip(*integral)]
+    ratios = []
+    for i in range(len(off.statistics.station_y_over_m)):
+        # over the lags that both runs reached (a run may end a few samples before its last window is full)
+        a, b = off.statistics.r11[i, :, 0], on.statistics.r11[i, :, 0]
+        both = np.isfinite(a) & np.isfinite(b)
+        k = len(both) if both.all() else int(np.argmin(both))      # the leading lags that both runs reached
+        lag = off.statistics.lag[:k]
+        ratios.append(float(np.trapezoid(b[:k], lag) / np.trapezoid(a[:k], lag)) if k > 1 else math.nan)
+    out["r11_integral"] = ratios
     out["stations"] = [float(y) for y in off.statistics.station_y_over_m]
     return out
 
