@@ -46,7 +46,7 @@ def test_summary_table_holds_the_sections_headline_numbers(report):
     summary = (report / "summary.md").read_text()
     results = json.loads((report / "results.json").read_text())["sections"]
     assert "| measurement | value |" in summary
-    assert "no collisions: warm run" in summary and "with collisions: warm advance" in summary
+    assert "no collisions: warm run" in summary and "with collisions: warm run" in summary
     speedup = results["sweep"]["configs"]["2 workers x 1 thread"]["speedup_vs_1_worker"]["median"]
     assert f"| {speedup:.2f} |" in summary
 

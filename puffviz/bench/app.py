@@ -160,15 +160,16 @@ def section_app(cfg):
           "(min..max). Latency: from the browser's input event to the first readout showing the change applied "
           "(the readouts and the picture arrive in one message).\n\n"
           + table(["quantity", "value", "target"], rows))
-    summary = [[f"app in Chromium: view updates per second ({r0['scene']}, {r0['particles']:,} particles, "
-                f"{', '.join(r0['labels'])})", fmt(fps, digits=1)],
-               ["app: first frame after starting the server, numba cache warm (s)", fmt(first, digits=1)],
+    n = r0["particles"]
+    page = r0["scene"] + ("" if n == 12800 else f", {n:,} particles")
+    summary = [[f"app in Chromium ({page}, {', '.join(r0['labels'])}): view updates per second", fmt(fps, digits=1)],
+               ["app: first frame after starting the server (s)", fmt(first, digits=1)],
                ["app: worst control latency while running (s)", f"{worst:.2f}"]]
     return SectionResult("app", "The app in a browser", md, data={"runs": runs}, summary=summary)
 
 
 def screenshot_app(path, query: str = "compare=true&speed=1000", until_ms: float = 450.0,
-                   viewport=(1600, 1120), timeout: float = 900.0) -> dict:
+                   viewport=(1600, 1200), timeout: float = 900.0) -> dict:
     """Serve the app, run the page given by ``query`` until the readout shows ``until_ms`` of simulated time, pause
     and save a screenshot of the whole page to ``path`` (how ``assets/app.png`` is made). Returns the last readout."""
     with ServedApp() as server, launch_chromium() as browser:

@@ -73,10 +73,10 @@ def section_collisions(cfg) -> SectionResult:
     what = "a short window (--quick)" if cfg.quick else "y/M 171 plus the R11 lag window"
     md = (f"{n:,} copper particles, collisions on, to t = {t_end:.3f} s ({what}), "
           f"{repeats} paired repeat(s), median (min..max).\n\n" + table(["quantity", "value"], rows))
-    what = f"copper, {n:,} particles, with collisions"
-    summary = [[f"{what}: warm advance (s)", f"{fmt_t(ws)}, ×{ratio['median']:.1f} the run without collisions"]]
+    what = f"copper{'' if n == 12800 else f', {n:,} particles'}, with collisions"
+    summary = [[f"{what}: warm run (s)", f"{fmt_t(ws)}, ×{ratio['median']:.1f} the run without"]]
     if cold is not None:
-        summary.append([f"{what}: cold start, empty numba cache, whole process (s)", f"{cold['process_s']:.1f}"])
+        summary.append([f"{what}: cold start, empty numba cache (s)", f"{cold['process_s']:.1f}"])
     return SectionResult("collisions", "Copper with collisions", md,
                          data={"warm": ws, "without": bs, "ratio": ratio, "cold": cold, "counters": counters,
                                "particles": n, "t_end": t_end}, summary=summary)

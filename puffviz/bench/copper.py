@@ -190,9 +190,9 @@ def section_copper(cfg: Config) -> SectionResult:
             "eddies": eddies, "samples": samples,
             "particle_intervals_per_s": rate, "per_sample_s": per_sample, "per_event_s": per_event,
             "target_s": TARGET_WARM_S})
-    what = f"copper, {n:,} particles, no collisions"
-    summary = [[f"{what}: warm run (build + advance, s)", f"{fmt_t(d['total'])} ({threads} thread(s))"],
-               [f"{what}: cold start, empty numba cache, whole process (s)", fmt_t(cold_s["process_s"])]]
+    what = f"copper{'' if n == 12800 else f', {n:,} particles'}, no collisions"
+    summary = [[f"{what}: warm run (s)", f"{fmt_t(d['total'])}, {threads} thread(s)"],
+               [f"{what}: cold start, empty numba cache (s)", fmt_t(cold_s["process_s"])]]
     return SectionResult("copper", "Copper without collisions: cold and warm wall time", "\n".join(md), [fig], data,
                          summary)
 

@@ -170,7 +170,8 @@ def write_report(out: Path, results: dict, quick: bool, total_s: float) -> None:
         lines += [f"![{f}]({f})" for f in r.figures] + [""]
     write_text(out / "report.md", "\n".join(lines))
     rows = [row for r in results.values() for row in r.summary]
-    summary = [f"`puffviz bench`{' --quick (sizes too small to mean anything)' if quick else ''}: {where}", "",
+    summary = [f"`puffviz bench`{' --quick (sizes too small to mean anything)' if quick else ''}: {where} "
+               "The copper scene, 12,800 particles, unless a row says otherwise.", "",
                "| measurement | value |", "|---|---|"] + [f"| {a} | {b} |" for a, b in rows]
     write_text(out / "summary.md", "\n".join(summary) + "\n")
     payload = {"machine": info, "quick": quick, "sections": {k: r.data for k, r in results.items()}}

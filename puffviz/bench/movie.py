@@ -56,7 +56,7 @@ def section_movie(cfg):
     est = 300 / per_frame["render_fps"]
     md += ["", f"At this rate the drawing and encoding of a 300-frame movie take about {est:.0f} s, plus the "
            "simulation (the aim: 300 frames of the copper scene with collisions in 60 s)."]
-    summary = [[f"puffviz movie: frames drawn and encoded per second, {n:,} copper particles at {size[0]}x{size[1]}",
-                f"{per_frame['render_fps']:.1f}"]]
+    summary = [[f"movie: frames drawn and encoded per second at {size[0]}x{size[1]}"
+                 + ("" if n == 12800 else f", {n:,} particles"), f"{per_frame['render_fps']:.1f}"]]
     return SectionResult(key="movie", title="Movie rendering (puffviz movie)", markdown="\n".join(md), data=data,
                          summary=summary)

@@ -90,7 +90,8 @@ def section_neighbours(cfg) -> SectionResult:
           + ("" if freud is not None else " freud is not installed (pip install freud-analysis): no freud row.")
           + "\n\n" + table(["time", "method", "pairs", "ms", "speed-up vs cKDTree"], rows))
     first = next(iter(data.values()))["times"]
-    summary = [[f"neighbour search, {n:,} copper particles (pairs within 3 d): engine cell grid (ms)",
+    summary = [["neighbour search, all pairs within 3 d" + ("" if n == 12800 else f", {n:,} particles")
+                + ": engine cell grid (ms)",
                 f"{fmt_t(first['engine cell grid (numba)'], 1e-3)}, "
                 f"×{first['scipy cKDTree']['median'] / first['engine cell grid (numba)']['median']:.1f} faster than "
                 f"cKDTree"]]

@@ -30,7 +30,7 @@ def section_scaling(cfg) -> SectionResult:
           "advanced over the first milliseconds (the densest part of the run). Time per simulated second = advance "
           "time / window.\n\n" + table(["N", "window (ms)", "build (s)", "advance (s)", "s per simulated s",
                                          "µs per particle per simulated s", "collisions"], rows))
-    summary = [["wall s per simulated s with collisions, first ms, " + ", ".join(f"{int(k):,}" for k in data)
-                + " particles", ", ".join(f"{v['per_simulated_s']:.3g}" for v in data.values())]]
+    summary = [["with collisions, wall s per simulated s at " + " / ".join(f"{int(k):.0e}" for k in data)
+                + " particles", " / ".join(f"{v['per_simulated_s']:.3g}" for v in data.values())]]
     return SectionResult("scaling", "Scaling with the number of particles (collisions on)", md, data=data,
                          summary=summary)

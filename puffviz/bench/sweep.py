@@ -182,8 +182,8 @@ def section_sweep(cfg) -> SectionResult:
             "identical_results": identical, "run_time_ratio_2_workers": slower, "load_start": load_start,
             "load_end": load_average()}
     figure = _plot(cfg.out / "sweep-timing.png", configs, rows, speedup, serial_s, n_runs)
-    summary = [[f"sweep of {n_runs} copper runs ({sweep.runs[0].scene.release.count:,} particles): speed-up of 2 local "
-                 f"workers over 1", f"{speedup[configs[1][0]]['median']:.2f}"]]
+    summary = [[f"sweep of {n_runs} runs: speed-up of 2 local workers over 1",
+                f"{speedup[configs[1][0]]['median']:.2f}"]]
     return SectionResult("sweep", "Sweeps on Dask: 1 and 2 local workers", "\n".join(md), [figure], data, summary)
 
 
