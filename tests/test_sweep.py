@@ -4,7 +4,7 @@ for this module.
 What the results are compared against, and why the tolerances are what they are:
 
 - the same scenes built directly (``load_scene(...).with_changes(...)``, not through the sweep file) and run one by
-  one in this process with ``puffviz.cli.run_scene`` (what ``puffviz run`` does: ~10 ms chunks of ``advance``) on
+  one in this process with ``puffviz.analysis.run.run_scene`` (what ``puffviz run`` does: ~10 ms chunks) on
   numba's 2 threads. The engine is deterministic per seed and its sums do not depend on the thread count or on
   how often ``advance`` is called, so the workers' runs (one ``advance``, 1 thread) must be bitwise equal: any
   difference is a bug, not round-off;
@@ -29,8 +29,8 @@ from matplotlib.image import imread
 from scipy import stats
 
 from puffviz import sweep as sw
-from puffviz.cli import main, run_scene
-from puffviz.paths import ROOT
+from puffviz.analysis.run import run_scene
+from puffviz.cli import main
 from puffviz.scenes import SceneError, load_scene
 
 pytest.importorskip("distributed")
@@ -121,7 +121,7 @@ def _point_of(sweep, run):
 
 # ---------------------------------------------------------------------- the volume-fraction knob
 def test_volume_fraction_override_sets_the_lateral_period():
-    """alpha = N (pi/6) d³ / (W² H) with H the lattice height (DESIGN.md section 2), solved for W here; 1e-12
+    """alpha = N (pi/6) d³ / (W² H) with H the lattice height (the scenes' release rule), solved for W here; 1e-12
     relative (a square root of the same product)."""
     base = load_scene("copper")
     d = base.species[0].diameter
@@ -174,11 +174,25 @@ def test_ranges(tmp_path):
 
 
 def test_shipped_sweep_files_are_valid():
-    files = sorted((ROOT / "assets" / "sweeps").glob("*.toml"))
-    assert len(files) >= 2
-    for path in files:
-        sweep = sw.load_sweep(path)
+    """The example sweeps ship as package data and load by name."""
+    names = sw.list_sweeps()
+    assert {"copper-volume-fraction", "restitution"} <= set(names)
+    for name in names:
+        sweep = sw.load_sweep(name)
         assert sweep.runs and len(sweep.runs) == len(sweep.points) * len(sweep.seeds)
+        assert sweep.source == f"{name}.toml"
+
+
+def test_binary_or_unknown_sweep_file_is_refused(tmp_path, capsys):
+    path = tmp_path / "binary.toml"
+    path.write_bytes(b"[sweep]\nname = '\xff\xfe'\n")
+    with pytest.raises(sw.SweepError, match="binary.toml: not a text file"):
+        sw.load_sweep(path)
+    with pytest.raises(sw.SweepError, match="unknown sweep 'no-such-sweep'.*copper-volume-fraction"):
+        sw.load_sweep("no-such-sweep")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "not a text file" in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
 BAD_FILES = [
@@ -397,6 +411,51 @@ def test_killed_worker_loses_no_result_and_the_sweep_completes(client, tiny_file
             np.testing.assert_array_equal(arrays[field], np.asarray(getattr(ref[_point_of(sweep, run)], field)))
     assert rerun == len(killed["keys"])
     client.wait_for_workers(2, timeout=30)   # the nanny restarted it, for the tests after this one
+
+
+
+def test_a_result_lost_with_its_worker_is_computed_again(client, tiny_file, reference, tmp_path):
+    """A run that has finished on a worker but whose result the driver has not fetched yet, when that worker dies:
+    Dask computes it again, and the driver must wait for it instead of reporting the run failed. Made
+    deterministic: after the first result is stored, wait until another task's result sits in a worker's memory,
+    kill that worker, and hold the driver until its client has heard of the loss (so that the future is no longer
+    "finished" when the driver gets to it)."""
+    sweep = sw.load_sweep(tiny_file)
+    killed = {}
+
+    def kill_a_worker_holding_a_result(run, path):
+        if killed:
+            return
+        mine = sw.TASK_PREFIX + run.key
+        deadline = time.time() + 30
+        held = {}
+        while not held and time.time() < deadline:
+            held = {str(k): w for k, w in client.who_has().items() if str(k).startswith(sw.TASK_PREFIX)
+                    and str(k) != mine and w and not sw.run_path(tmp_path, str(k)[len(sw.TASK_PREFIX):]).exists()}
+            time.sleep(0.005)
+        assert held, "no finished result waited in a worker's memory"
+        key, workers = sorted(held.items())[0]
+        pid = client.run(os.getpid, workers=list(workers))[workers[0]]
+        killed.update(pid=pid, key=key)
+        os.kill(pid, signal.SIGKILL)
+        # hold the driver until this client has heard that the result is gone (its future is then "lost", or
+        # "pending" again while the task is recomputed)
+        deadline = time.time() + 20
+        while time.time() < deadline and client.futures[key].status == "finished":
+            time.sleep(0.002)
+        killed["status"] = client.futures[key].status
+
+    report = sw.run_sweep(sweep, tmp_path, client=client, stream=_Sink(), on_result=kill_a_worker_holding_a_result)
+    assert killed and killed["status"] != "finished"
+    assert report.failed == [] and report.computed == 12
+    ref, _ = reference
+    for run in sweep.runs:
+        arrays, meta = sw.load_run(sw.run_path(tmp_path, run.key))
+        if sw.TASK_PREFIX + run.key == killed["key"]:
+            assert meta["pid"] != killed["pid"]   # its lost result was computed again elsewhere
+        for field in ("lateral_dispersion", "lateral_velocity_variance", "r11", "collisions"):
+            np.testing.assert_array_equal(arrays[field], np.asarray(getattr(ref[_point_of(sweep, run)], field)))
+    client.wait_for_workers(2, timeout=30)
 
 
 def _alive(pid):
