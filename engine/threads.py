@@ -4,35 +4,43 @@ The kernels that run this way release the GIL (``nogil=True``) and write only th
 the result does not depend on the number of threads. Python threads are used instead of numba's parallel loops
 because a parallel loop over the engine's state compiles for several seconds, and the engine runs few, long
 parallel sections (one per batch of samples), where a thread hand-off (about 0.1 ms) costs nothing.
-The number of threads is numba's (``numba.set_num_threads``, ``NUMBA_NUM_THREADS``).
+
+The number of threads is numba's for the calling thread (``numba.set_num_threads``, ``NUMBA_NUM_THREADS``). Several
+simulations may advance at once on different threads (one per browser session in the app): the helper threads come
+from one pool per size, created once under a lock and never shut down while the process lives, and every call waits
+only for its own pieces.
 """
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
 
-_POOL = {"size": 0, "executor": None}
+_LOCK = threading.Lock()
+_POOLS = {}
 
 
-def _executor(size):
-    if _POOL["size"] != size:
-        if _POOL["executor"] is not None:
-            _POOL["executor"].shutdown(wait=True)
-        _POOL["executor"] = ThreadPoolExecutor(max_workers=size, thread_name_prefix="puffviz-engine")
-        _POOL["size"] = size
-    return _POOL["executor"]
+def _pool(size):
+    with _LOCK:
+        pool = _POOLS.get(size)
+        if pool is None:
+            pool = ThreadPoolExecutor(max_workers=size, thread_name_prefix=f"puffviz-engine-{size}")
+            _POOLS[size] = pool
+        return pool
 
 
-def run_chunks(kernel, n_chunks, *args, min_chunks_per_thread=1):
+def run_chunks(kernel, n_chunks, *args):
     """Call ``kernel(c_lo, c_hi, *args)`` over contiguous ranges covering chunks 0 .. n_chunks - 1, one range per
     thread (the calling thread takes the last), and wait for all of them."""
-    threads = max(1, min(numba.get_num_threads(), n_chunks // max(1, min_chunks_per_thread)))
+    threads = max(1, min(numba.get_num_threads(), n_chunks))
     if threads == 1:
         kernel(0, n_chunks, *args)
         return
     bounds = [n_chunks * k // threads for k in range(threads + 1)]
-    pool = _executor(threads - 1)
+    pool = _pool(threads - 1)
     futures = [pool.submit(kernel, bounds[k], bounds[k + 1], *args) for k in range(threads - 1)]
-    kernel(bounds[-2], bounds[-1], *args)
-    for f in futures:
-        f.result()
+    try:
+        kernel(bounds[-2], bounds[-1], *args)
+    finally:
+        for f in futures:
+            f.result()
