@@ -36,6 +36,8 @@ import numpy as np
 from .calendar import heap_grow, heap_pop, heap_push
 from .contact import MAX_ITERATIONS, predict_contact, resolve, separate_pressed
 from .events import own_event
+from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CLOSED_FORM, P_CONTACT_DURATION, P_DRAG_MODE, P_NU,
+                     P_PERIODS, P_RECORD, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
 from .motion import move_to, path_weights, set_drag
 from .neighbours import build_grid, extended, minimum_image, new_grid, scan_far_into, sweep
 from .sampling import finish_batch, sample_chunks, start_batch
@@ -121,8 +123,8 @@ def _lag_factor(span, tau):
 
 
 @nb.njit(cache=True, _nrt=False)
-def _ball_need(state, ws, i, t, t0, t1, w0, w1, w2, ballistic):
-    """The radius that particle i's ball (centre ws.cen[i] at t0, moving with W) needs to hold its current path
+def _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
+    """The radius that particle i's ball (centre cen[i] at t0, moving with W) needs to hold its current path
     (re-based at t) until t1: with D = x(t) - c(t) and V = v(t) - W, the path is x(t) + V u + curvature, so its
     distance from the centre is at most max(|D|, |D + V h|) + (curvature bound over h), h = t1 - t (|D + V u| is
     convex in u: largest at an end)."""
@@ -133,38 +135,35 @@ def _ball_need(state, ws, i, t, t0, t1, w0, w1, w2, ballistic):
     curv2 = 0.0
     for c in range(3):
         w = w0 if c == 0 else (w1 if c == 1 else w2)
-        d = state.x0[i, c] - ws.cen[i, c] - w * dt0      # x0 is at time t (re-based)
-        v = state.v0[i, c] - w
+        d = F[i, X0 + c] - cen[i, c] - w * dt0      # x0 is at time t (re-based)
+        v = F[i, V0 + c] - w
         e = d + v * h
         d2 += d * d
         e2 += e * e
-        ac = state.a[i, c]
-        curv2 += ac * ac if ballistic else (ac - state.v0[i, c]) ** 2
+        ac = F[i, A + c]
+        curv2 += ac * ac if ballistic else (ac - F[i, V0 + c]) ** 2
     if ballistic:
         lag = 0.5 * math.sqrt(curv2) * h * h
     else:
-        lag = math.sqrt(curv2) * _lag_factor(h, state.tau[i])
+        lag = math.sqrt(curv2) * _lag_factor(h, F[i, TAU])
     return math.sqrt(max(d2, e2)) + lag
 
 
 @nb.njit(cache=True, _nrt=False)
-def _paths(state, ballistic, t, span, ws):
-    """Step 1: every trajectory at the block start t into ws.p, ws.vel, and its curvature bound over span into
-    ws.lag. Returns the summed velocity (3 floats)."""
-    n = state.t0.shape[0]
-    p = ws.p
-    vel = ws.vel
-    lag = ws.lag
+def _paths(F, ballistic, t, span, p, vel, lag):
+    """Step 1: every trajectory at the block start t into p, vel (N, 3), and its curvature bound over span into
+    lag (N,). Returns the summed velocity (3 floats)."""
+    n = F.shape[0]
     u0 = 0.0
     u1 = 0.0
     u2 = 0.0
     for i in range(n):
-        wa, wb, wc, wd = path_weights(t - state.t0[i], state.tau[i], ballistic)
+        wa, wb, wc, wd = path_weights(t - F[i, T0], F[i, TAU], ballistic)
         curv2 = 0.0
         for c in range(3):
-            ac = state.a[i, c]
-            v0 = state.v0[i, c]
-            p[i, c] = state.x0[i, c] + wa * ac + wb * v0
+            ac = F[i, A + c]
+            v0 = F[i, V0 + c]
+            p[i, c] = F[i, X0 + c] + wa * ac + wb * v0
             v = wc * ac + wd * v0
             vel[i, c] = v
             curv2 += ac * ac if ballistic else (ac - v) ** 2
@@ -172,7 +171,7 @@ def _paths(state, ballistic, t, span, ws):
             lag[i] = 0.5 * math.sqrt(curv2) * span * span
         else:
             # x - x(t) - v(t) s = (a - v(t)) (s - tau (1 - e^(-s/tau))), monotone in s
-            lag[i] = math.sqrt(curv2) * _lag_factor(span, state.tau[i])
+            lag[i] = math.sqrt(curv2) * _lag_factor(span, F[i, TAU])
         u0 += vel[i, 0]
         u1 += vel[i, 1]
         u2 += vel[i, 2]
@@ -180,28 +179,28 @@ def _paths(state, ballistic, t, span, ws):
 
 
 @nb.njit(cache=True, _nrt=False)
-def _balls(state, ws, span, w0, w1, w2):
+def _balls(F, p, vel, lag, cen, reserve, extent, span, w0, w1, w2):
     """Step 2: the ball of each particle (centre, radius, extent). Returns (sum of radii, largest radius,
     largest diameter)."""
-    n = state.t0.shape[0]
+    n = F.shape[0]
     half = 0.5 * span
     r_sum = 0.0
     r_max = 0.0
     d_max = 0.0
     for i in range(n):
-        d0 = ws.vel[i, 0] - w0
-        d1 = ws.vel[i, 1] - w1
-        d2 = ws.vel[i, 2] - w2
-        ws.cen[i, 0] = ws.p[i, 0] + d0 * half
-        ws.cen[i, 1] = ws.p[i, 1] + d1 * half
-        ws.cen[i, 2] = ws.p[i, 2] + d2 * half
+        d0 = vel[i, 0] - w0
+        d1 = vel[i, 1] - w1
+        d2 = vel[i, 2] - w2
+        cen[i, 0] = p[i, 0] + d0 * half
+        cen[i, 1] = p[i, 1] + d1 * half
+        cen[i, 2] = p[i, 2] + d2 * half
         # a hair wider than the bound: round-off of the centre cannot put the path outside
-        r = 1.02 * (math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) * half + ws.lag[i]) + 1e-12 * state.diameter[i]
-        ws.reserve[i] = r
-        ws.extent[i] = r + 0.5 * state.diameter[i]
+        r = 1.02 * (math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) * half + lag[i]) + 1e-12 * F[i, DIAMETER]
+        reserve[i] = r
+        extent[i] = r + 0.5 * F[i, DIAMETER]
         r_sum += r
         r_max = max(r_max, r)
-        d_max = max(d_max, state.diameter[i])
+        d_max = max(d_max, F[i, DIAMETER])
     return r_sum, r_max, d_max
 
 
@@ -257,41 +256,41 @@ def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
 
 
 @nb.njit(cache=True, _nrt=False)
-def _queue_contact(tc, its, i, j, t1, stamp, counters, ht, hd, hn):
+def _queue_contact(tc, its, i, j, t1, I, counters, ht, hd, hn):
     """Count a contact search of pair (i, j) and queue its result: the collision if before t1, or a re-check where
     the search stopped undecided (its < 0). Returns the queue size (capacity: caller)."""
     counters[C_PREDICTIONS] += 1
     if its < 0:
         counters[C_ROOT_FAILURES] += 1
         counters[C_ITERATIONS] += MAX_ITERATIONS
-        return heap_push(ht, hd, hn, tc, np.int64(KIND_RECHECK), i, j, stamp[i], stamp[j])
+        return heap_push(ht, hd, hn, tc, np.int64(KIND_RECHECK), i, j, I[i, STAMP], I[j, STAMP])
     counters[C_ITERATIONS] += its
     if tc < t1:
-        hn = heap_push(ht, hd, hn, tc, np.int64(KIND_COLLISION), i, j, stamp[i], stamp[j])
+        hn = heap_push(ht, hd, hn, tc, np.int64(KIND_COLLISION), i, j, I[i, STAMP], I[j, STAMP])
     return hn
 
 
 @nb.njit(cache=True, _nrt=False)
-def _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn):
+def _predict_into(F, I, P, i, j, t, t1, counters, ht, hd, hn):
     """Predict pair (i, j) in [t, t1) and queue a contact found. Returns the queue size (capacity: caller)."""
-    tc, its = predict_contact(state.t0, state.x0, state.v0, state.a, state.tau, state.diameter, i, j, t, t1,
-                              phys.ballistic, phys.lateral_period, phys.vertical_period, phys.closed_form)
-    return _queue_contact(tc, its, i, j, t1, state.stamp, counters, ht, hd, hn)
+    tc, its = predict_contact(F, i, j, t, t1, P[P_BALLISTIC] != 0.0, P[P_PERIODS], P[P_PERIODS + 1],
+                              P[P_CLOSED_FORM] != 0.0)
+    return _queue_contact(tc, its, i, j, t1, I, counters, ht, hd, hn)
 
 
 @nb.njit(cache=True, _nrt=False)
-def _excluded(ws, i, j, periods, span, sigma):
+def _excluded(p, vel, lag, i, j, periods, span, sigma):
     """Whether pair (i, j) cannot touch in the block: its straight relative path Dx(t0) + Dv(t0) s stays further than
     sigma + lag_i + lag_j (the bound on each path's curvature) over 0 <= s <= span."""
     d2 = 0.0
     dv2 = 0.0
     ddv = 0.0
     for c in range(3):
-        d = ws.p[j, c] - ws.p[i, c]
+        d = p[j, c] - p[i, c]
         if periods[c] > 0.0:
             d -= periods[c] * math.floor(d / periods[c] + 0.5)
         d2 += d * d
-        dv = ws.vel[j, c] - ws.vel[i, c]
+        dv = vel[j, c] - vel[i, c]
         dv2 += dv * dv
         ddv += d * dv
     # closest approach at s* = -Dx.Dv/|Dv|² clipped to [0, span]
@@ -299,25 +298,28 @@ def _excluded(ws, i, j, periods, span, sigma):
     if ddv < 0.0 and dv2 > 0.0:
         s = min(-ddv / dv2, span)
     closest2 = d2 + 2.0 * ddv * s + dv2 * s * s
-    reach = 1.02 * (ws.lag[i] + ws.lag[j]) + sigma
+    reach = 1.02 * (lag[i] + lag[j]) + sigma
     return closest2 > 1.0000001 * reach * reach
 
 
 @nb.njit(cache=True)
-def build_block(state, phys, ws, blk, t0, t1, counters):
+def build_block(F, I, P, ws, blk, t0, t1, counters):
     """Steps 1-4 of a block [t0, t1): balls, candidate pairs, first predictions and own events queued.
 
     Returns (ok, Block); not ok: the block is too long for the periodic box (build a shorter one).
     """
-    n = state.t0.shape[0]
-    ballistic = phys.ballistic
-    periods = phys.periods
+    n = F.shape[0]
+    ballistic = P[P_BALLISTIC] != 0.0
+    periods = P[P_PERIODS:P_PERIODS + 3]
+    lat = P[P_PERIODS]
+    vert = P[P_PERIODS + 1]
+    diameter = F[:, DIAMETER]
     span = t1 - t0
-    u0, u1, u2 = _paths(state, ballistic, t0, span, ws)
+    u0, u1, u2 = _paths(F, ballistic, t0, span, ws.p, ws.vel, ws.lag)
     w0 = u0 / n
     w1 = u1 / n
     w2 = u2 / n
-    r_sum, r_max, d_max = _balls(state, ws, span, w0, w1, w2)
+    r_sum, r_max, d_max = _balls(F, ws.p, ws.vel, ws.lag, ws.cen, ws.reserve, ws.extent, span, w0, w1, w2)
     for c in range(3):
         if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
             return False, blk
@@ -345,7 +347,7 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
             ws.kind[i] = 0
     for f in range(n_fast):
         i = ws.fast[f]
-        pi, pj, n_pairs = scan_far_into(state.diameter, ws.cen, ws.reserve, r_cell, periods, g.ncell, g.inv, g.lo,
+        pi, pj, n_pairs = scan_far_into(diameter, ws.cen, ws.reserve, r_cell, periods, g.ncell, g.inv, g.lo,
                                         g.cell_xyz, g.cell_start, g.cell_items, ws.ids, i,
                                         d_max + ws.reserve[i] + r_cell, np.bool_(True), pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest ball); pairs in adjacent cells of the main
@@ -413,21 +415,20 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
         ht = np.empty(need)
         hd = np.empty((need, 5), np.int64)
     hn = np.int64(0)
-    closed_form = phys.closed_form
+    closed_form = P[P_CLOSED_FORM] != 0.0
     for q in range(n_pairs):
         i = pi[q]
         j = pj[q]
-        sigma = 0.5 * (state.diameter[i] + state.diameter[j])
-        if _excluded(ws, i, j, periods, span, sigma):
+        sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
+        if _excluded(ws.p, ws.vel, ws.lag, i, j, periods, span, sigma):
             counters[C_EXCLUDED] += 1
             continue
-        tc, its = predict_contact(state.t0, state.x0, state.v0, state.a, state.tau, state.diameter, i, j, t0, t1,
-                                  ballistic, phys.lateral_period, phys.vertical_period, closed_form)
-        hn = _queue_contact(tc, its, i, j, t1, state.stamp, counters, ht, hd, hn)
+        tc, its = predict_contact(F, i, j, t0, t1, ballistic, lat, vert, closed_form)
+        hn = _queue_contact(tc, its, i, j, t1, I, counters, ht, hd, hn)
     for i in range(n):
-        t_own = min(state.t_eddy[i], state.t_refresh[i])
+        t_own = min(F[i, T_EDDY], F[i, T_REFRESH])
         if t_own < t1:
-            hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), state.stamp[i], np.int64(0))
+            hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), I[i, STAMP], np.int64(0))
     scal = blk.scal
     scal[0] = t0
     scal[1] = t1
@@ -447,21 +448,20 @@ def build_block(state, phys, ws, blk, t0, t1, counters):
 
 
 @nb.njit(cache=True)
-def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n_log):
-    """Step 5 of a block: pop and apply its events in time order while they are before ``t_stop`` (<= the block's
-    end). The block can be continued later from where it stopped, so where the caller stops does not matter.
+def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n_log, k, k_stop, t_end, dt):
+    """Step 5 of a block, with the samples that fall in it: pop and apply its events in time order up to
+    min(t_end, the block's end); each sample k < k_stop at t_k = k dt is taken when every event before t_k is
+    processed (a sample whose time exceeds the stop by round-off only, 3 * 0.1 > 0.3, is taken there). The block can
+    be continued later from where it stopped, so where the caller stops does not matter.
 
-    Returns (Block, log arrays, log length, status); status <= -3: particle -3 - status met undefined turbulence.
+    Returns (Block, log arrays, log length, next sample index, time reached, status); status <= -3: particle
+    -3 - status met undefined turbulence.
     """
-    ballistic = phys.ballistic
-    periods = phys.periods
-    s_t0 = state.t0
-    s_v0 = state.v0
-    s_a = state.a
-    s_tau = state.tau
-    s_stamp = state.stamp
-    s_te = state.t_eddy
-    s_tr = state.t_refresh
+    ballistic = P[P_BALLISTIC] != 0.0
+    periods = P[P_PERIODS:P_PERIODS + 3]
+    drag_mode = int(P[P_DRAG_MODE])
+    nu = P[P_NU]
+    diameter = F[:, DIAMETER]
     pi, pj, nb_list, ov_next, ov_val, ht, hd, scal, ints = blk
     g = ws.grid
     nb_start = ws.nb_start
@@ -483,7 +483,18 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
     n_fast = ints[3]
     status = 0
     touched = np.empty(2, np.int64)
-    while hn > 0 and ht[0] < t_stop:
+    t_limit = min(t_end, t1)
+    while True:
+        t_stop = t_limit
+        if k < k_stop:
+            t_stop = min(t_stop, k * dt)
+        if not (hn > 0 and ht[0] < t_stop):
+            # every event before t_stop is processed: take the sample there, or stop
+            if k < k_stop and k * dt <= t_stop + 1e-12 * abs(t_stop):
+                take_samples(F, I, key, P, obs, sbuf, counters, k, k + 1, dt)
+                k += 1
+                continue
+            break
         t = ht[0]
         kind = hd[0, 0]
         a = hd[0, 1]
@@ -491,46 +502,45 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
         sa = hd[0, 3]
         sb = hd[0, 4]
         hn = heap_pop(ht, hd, hn)
-        if s_stamp[a] != sa:
+        if I[a, STAMP] != sa:
             counters[C_STALE] += 1
             continue
         if kind == KIND_RECHECK:
-            if s_stamp[b] == sb:
+            if I[b, STAMP] == sb:
                 if hn + 1 > ht.shape[0]:
                     ht, hd = heap_grow(ht, hd)
-                hn = _predict_into(state, phys, a, b, t, t1, counters, ht, hd, hn)
+                hn = _predict_into(F, I, P, a, b, t, t1, counters, ht, hd, hn)
             continue
         if kind == KIND_OWN:
-            if not own_event(state, a, t, phys):
+            if not own_event(F, I, key, a, t, P):
                 status = -3 - a
                 break
             counters[C_OWN] += 1
             touched[0] = a
             n_touched = 1
         else:
-            if s_stamp[b] != sb:
+            if I[b, STAMP] != sb:
                 counters[C_STALE] += 1
                 continue
-            move_to(state, a, t, ballistic)
-            move_to(state, b, t, ballistic)
-            gn = resolve(state, a, b, t, phys)
+            move_to(F, a, t, ballistic)
+            move_to(F, b, t, ballistic)
+            gn = resolve(F, a, b, P)
             if not gn > 0.0:
                 counters[C_SKIPPED] += 1
                 continue
             counters[C_COLLISIONS] += 1
-            state.collision_count[a] += 1
-            state.collision_count[b] += 1
-            set_drag(state, a, phys.drag_mode, phys.nu)
-            set_drag(state, b, phys.drag_mode, phys.nu)
-            if separate_pressed(state, a, b, phys.contact_duration, ballistic, phys.lateral_period,
-                                phys.vertical_period):
+            I[a, COLLISIONS] += 1
+            I[b, COLLISIONS] += 1
+            set_drag(F, a, drag_mode, nu)
+            set_drag(F, b, drag_mode, nu)
+            if separate_pressed(F, a, b, P[P_CONTACT_DURATION], ballistic, periods[0], periods[1]):
                 counters[C_PRESSED] += 1
-                set_drag(state, a, phys.drag_mode, phys.nu)
-                set_drag(state, b, phys.drag_mode, phys.nu)
+                set_drag(F, a, drag_mode, nu)
+                set_drag(F, b, drag_mode, nu)
             for q in (a, b):
-                state.t_refresh[q] = t + phys.refresh
-                state.stamp[q] += 1
-            if phys.record:
+                F[q, T_REFRESH] = t + P[P_REFRESH]
+                I[q, STAMP] += 1
+            if P[P_RECORD] != 0.0:
                 if n_log == log_t.shape[0]:
                     log_t, log_i, log_j = _grow_log(log_t, log_i, log_j, n_log)
                 log_t[n_log] = t
@@ -543,26 +553,26 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
         # a new trajectory may travel further than the ball the candidates were found with
         for q in range(n_touched):
             i = touched[q]
-            need = _ball_need(state, ws, i, t, t0, t1, w0, w1, w2, ballistic)
+            need = _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic)
             if need > reserve[i]:
                 counters[C_REQUERIES] += 1
                 reserve[i] = 1.5 * need
                 # partners whose balls are still of the grid's size, from the grid; fast ones from their own grid;
                 # those grown beyond the grid's size during the block, from their list
                 m = np.int64(0)
-                pi, pj, m = scan_far_into(state.diameter, cen, reserve, r_cell, periods, g.ncell, g.inv, g.lo,
+                pi, pj, m = scan_far_into(diameter, cen, reserve, r_cell, periods, g.ncell, g.inv, g.lo,
                                           g.cell_xyz, g.cell_start, g.cell_items, ws.ids, i,
                                           d_max + reserve[i] + r_cell, np.bool_(False), pi, pj, m)
                 if n_fast > 0:
                     fg = ws.fast_grid
-                    pi, pj, m = scan_far_into(state.diameter, cen, reserve, math.inf, periods, fg.ncell, fg.inv,
+                    pi, pj, m = scan_far_into(diameter, cen, reserve, math.inf, periods, fg.ncell, fg.inv,
                                               fg.lo, fg.cell_xyz, fg.cell_start, fg.cell_items, ws.fast, i,
                                               d_max + reserve[i] + r_fast, np.bool_(False), pi, pj, m)
                 for q2 in range(n_grown):
                     j = ws.grown[q2]
                     if j == i:
                         continue
-                    cut = 0.5 * (state.diameter[i] + state.diameter[j]) + reserve[i] + reserve[j]
+                    cut = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER]) + reserve[i] + reserve[j]
                     d2 = 0.0
                     for c in range(3):
                         d = minimum_image(cen[j, c] - cen[i, c], periods[c])
@@ -593,87 +603,49 @@ def process_block(state, phys, ws, blk, t_stop, counters, log_t, log_i, log_j, n
             need_cap = hn + (nb_start[i + 1] - nb_start[i]) + n_ov[i] + 1
             while need_cap > ht.shape[0]:
                 ht, hd = heap_grow(ht, hd)
-            for r in range(nb_start[i], nb_start[i + 1]):
-                j = nb_list[r]
+            # the candidates from the block's start (CSR), then those found since (linked list): one call site
+            r = nb_start[i]
+            r_end = nb_start[i + 1]
+            ov = ov_head[i]
+            while True:
+                if r < r_end:
+                    j = nb_list[r]
+                    r += 1
+                elif ov >= 0:
+                    j = ov_val[ov]
+                    ov = ov_next[ov]
+                else:
+                    break
                 if j != other:
-                    hn = _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn)
-            r = ov_head[i]
-            while r >= 0:
-                j = ov_val[r]
-                if j != other:
-                    hn = _predict_into(state, phys, i, j, t, t1, counters, ht, hd, hn)
-                r = ov_next[r]
-            t_own = min(s_te[i], s_tr[i])
+                    hn = _predict_into(F, I, P, i, j, t, t1, counters, ht, hd, hn)
+            t_own = min(F[i, T_EDDY], F[i, T_REFRESH])
             if t_own < t1:
-                hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), s_stamp[i], np.int64(0))
+                hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), I[i, STAMP], np.int64(0))
     scal[8] = r_fast
     ints[0] = hn
     ints[1] = ov_n
     ints[2] = n_grown
-    return Block(pi, pj, nb_list, ov_next, ov_val, ht, hd, scal, ints), log_t, log_i, log_j, n_log, status
+    blk = Block(pi, pj, nb_list, ov_next, ov_val, ht, hd, scal, ints)
+    return blk, log_t, log_i, log_j, n_log, k, t_limit, status
+
+
+@nb.njit(cache=True, _nrt=False)
+def take_samples(F, I, key, P, obs, sbuf, counters, k0, k1, dt):
+    """Samples k0 .. k1 - 1 of particles whose events before each are all processed (one at a time: the caller
+    processes the events between them)."""
+    n_lag = obs.r11.shape[1]
+    for k in range(k0, k1):
+        start_batch(obs.station_k, sbuf.lag0, k)
+        sample_chunks(np.int64(0), np.int64(NCHUNK), F, I, key, P, obs.uref, sbuf.vbuf, sbuf.mbuf, sbuf.rbuf,
+                      sbuf.bad, sbuf.lag0, sbuf.decay, n_lag, k, np.int64(1), dt, np.bool_(False))
+        finish_batch(I, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref, obs.r11, sbuf.vbuf,
+                     sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0, k, np.int64(1), dt)
+        obs.collisions[k] = counters[C_COLLISIONS]
 
 
 # block length control: lengthen while the blocks find few candidate pairs per particle, shorten when many
 PAIRS_LOW = 0.3
 PAIRS_HIGH = 0.8
-
-
-@nb.njit(cache=True)
-def run_colliding(state, phys, obs, sbuf, ws, k, k_stop, t, t_end, dt_sample, block, counters, log_t, log_i, log_j,
-                  n_log, blk, has_blk, ctl):
-    """Advance colliding particles from t to t_end, taking samples k < k_stop at k * dt_sample.
-
-    A block is built at the end of the previous one and may span samples (its events are processed up to each sample
-    time, the sample is taken, and the block goes on). Its length ctl[0] adapts to the work: longer while blocks find
-    fewer than PAIRS_LOW candidate pairs per particle, shorter above PAIRS_HIGH, never above ``block``
-    (Params.collision_block). Nothing here depends on t_end: a block cut by t_end is carried over in ``blk`` and
-    continued by the next call, so the result does not depend on how often the caller stops. A sample whose time
-    exceeds the current time by round-off only (3 * 0.1 > 0.3) is taken there.
-
-    Returns (next sample index, log arrays, log length, block, block in progress, status);
-    status <= -3 names a bad particle (-3 - index).
-    """
-    n = state.t0.shape[0]
-    while True:
-        if has_blk:
-            t_stop = min(t_end, blk.scal[1])
-            if k < k_stop:
-                t_stop = min(t_stop, k * dt_sample)
-            if t_stop > t:
-                blk, log_t, log_i, log_j, n_log, status = process_block(state, phys, ws, blk, t_stop, counters,
-                                                                         log_t, log_i, log_j, n_log)
-                if status < 0:
-                    return k, log_t, log_i, log_j, n_log, blk, has_blk, status
-                t = t_stop
-            if t >= blk.scal[1]:
-                has_blk = False
-                t = blk.scal[1]
-        if k < k_stop and k * dt_sample <= t + 1e-12 * abs(t):
-            start_batch(obs, sbuf, k)
-            sample_chunks(np.int64(0), np.int64(NCHUNK), state, phys, obs, sbuf, k, np.int64(1), dt_sample, np.bool_(False))
-            finish_batch(state, obs, sbuf, k, np.int64(1), dt_sample)
-            obs.collisions[k] = counters[C_COLLISIONS]
-            k += 1
-            continue
-        if not t < t_end:
-            return k, log_t, log_i, log_j, n_log, blk, has_blk, 0
-        if has_blk:
-            continue
-        span = min(ctl[0], block)
-        while True:
-            pairs_before = counters[C_PAIRS]
-            ok, blk = build_block(state, phys, ws, blk, t, t + span, counters)
-            if ok:
-                break
-            span *= 0.5   # too long for the periodic box: the balls must stay well below a period
-        per_particle = (counters[C_PAIRS] - pairs_before) / n
-        if per_particle < PAIRS_LOW:
-            ctl[0] = min(span * 1.25, block)
-        elif per_particle > PAIRS_HIGH:
-            ctl[0] = span * 0.8
-        else:
-            ctl[0] = span
-        has_blk = True
 
 
 class Collider:
@@ -693,11 +665,52 @@ class Collider:
         self.n_log = 0
 
     def run(self, state, phys, obs, sbuf, k, k_stop, t, t_end, dt):
-        (k, self.log_t, self.log_i, self.log_j, self.n_log, self.block, self.block_in_progress,
-         status) = run_colliding(state, phys, obs, sbuf, self.workspace, k, k_stop, t, t_end, dt,
-                                 self.sim.params.collision_block, self.counters, self.log_t, self.log_i, self.log_j,
-                                 self.n_log, self.block, self.block_in_progress, self.control)
-        return k, (-3 - status if status < 0 else -1)
+        """Advance from t to t_end, taking samples k < k_stop at k dt. Returns (next sample index, bad particle or -1).
+
+        Blocks follow one another from t = 0 with lengths that depend on the simulation alone; a block cut by t_end
+        is continued by the next call, so the result does not depend on how often the caller stops. The next block's
+        length adapts to the work: longer while blocks find fewer than PAIRS_LOW candidate pairs per particle,
+        shorter above PAIRS_HIGH, never above Params.collision_block.
+        """
+        n = state.F.shape[0]
+        cap = self.sim.params.collision_block
+        while True:
+            if self.block_in_progress:
+                (self.block, self.log_t, self.log_i, self.log_j, self.n_log, k, t,
+                 status) = run_block(state.F, state.I, state.key, phys, obs, sbuf, self.workspace, self.block,
+                                     self.counters, self.log_t, self.log_i, self.log_j, self.n_log, k, k_stop,
+                                     t_end, dt)
+                if status < 0:
+                    return k, -3 - status
+                if t >= self.block.scal[1]:
+                    self.block_in_progress = False
+                    t = float(self.block.scal[1])
+            if k < k_stop and k * dt <= t + 1e-12 * abs(t):
+                k_due = k
+                while k_due < k_stop and k_due * dt <= t + 1e-12 * abs(t):
+                    k_due += 1
+                take_samples(state.F, state.I, state.key, phys, obs, sbuf, self.counters, k, k_due, dt)
+                k = k_due
+            if not t < t_end:
+                return k, -1
+            if self.block_in_progress:
+                continue
+            span = min(float(self.control[0]), cap)
+            while True:
+                pairs_before = self.counters[C_PAIRS]
+                ok, self.block = build_block(state.F, state.I, phys, self.workspace, self.block, t, t + span,
+                                             self.counters)
+                if ok:
+                    break
+                span *= 0.5   # too long for the periodic box: the balls must stay well below a period
+            per_particle = (self.counters[C_PAIRS] - pairs_before) / n
+            if per_particle < PAIRS_LOW:
+                self.control[0] = min(span * 1.25, cap)
+            elif per_particle > PAIRS_HIGH:
+                self.control[0] = span * 0.8
+            else:
+                self.control[0] = span
+            self.block_in_progress = True
 
     def log(self):
         out = np.zeros(self.n_log, dtype=[("time", "f8"), ("i", "i8"), ("j", "i8")])

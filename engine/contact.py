@@ -22,6 +22,7 @@ import math
 
 import numba as nb
 
+from .layout import A, DIAMETER, MASS, OMEGA, P_BETA, P_INELASTIC, P_PERIODS, P_RESTITUTION, P_ROTATION, T0, TAU, V0, X0
 from .motion import path_weights
 from .neighbours import minimum_image
 
@@ -33,15 +34,15 @@ MAX_ITERATIONS = 100000
 
 
 @nb.njit(cache=True, _nrt=False)
-def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_period):
+def pair_state(F, i, j, t, ballistic, lateral_period, vertical_period):
     """Pieces of the overlap function of pair (i, j) at time t: (|Dx|², Dx.Dv, |Dv|², |Da|², |b_i|², |b_j|², E_i, E_j).
 
     Dx = x_j - x_i (minimum image), Dv = v_j - v_i; relaxation: Da the difference of the terminal velocities, b the
     initial slips v0 - a and E the decay factors e^(-s/tau) at t; ballistic: Da the difference of the accelerations,
-    b = 0, E = 1. Plain arrays in (not the State tuple): these kernels run in the innermost loops.
+    b = 0, E = 1. F: the state table (engine/layout.py).
     """
-    wai, wbi, wci, wdi = path_weights(t - t0[i], tau[i], ballistic)
-    waj, wbj, wcj, wdj = path_weights(t - t0[j], tau[j], ballistic)
+    wai, wbi, wci, wdi = path_weights(t - F[i, T0], F[i, TAU], ballistic)
+    waj, wbj, wcj, wdj = path_weights(t - F[j, T0], F[j, TAU], ballistic)
     dx2 = 0.0
     dxdv = 0.0
     dv2 = 0.0
@@ -49,11 +50,11 @@ def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_
     bi2 = 0.0
     bj2 = 0.0
     for c in range(3):
-        ai = a[i, c]
-        aj = a[j, c]
-        v0i = v0[i, c]
-        v0j = v0[j, c]
-        d = (x0[j, c] + waj * aj + wbj * v0j) - (x0[i, c] + wai * ai + wbi * v0i)
+        ai = F[i, A + c]
+        aj = F[j, A + c]
+        v0i = F[i, V0 + c]
+        v0j = F[j, V0 + c]
+        d = (F[j, X0 + c] + waj * aj + wbj * v0j) - (F[i, X0 + c] + wai * ai + wbi * v0i)
         d = minimum_image(d, vertical_period if c == 1 else lateral_period)
         dv = (wcj * aj + wdj * v0j) - (wci * ai + wdi * v0i)
         dacc = aj - ai
@@ -70,25 +71,32 @@ def pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period, vertical_
 
 
 @nb.njit(cache=True, _nrt=False)
-def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period, vertical_period):
+def _contact_tolerance(F, i, j):
+    """(sigma, sigma², f_tol): contact is declared within f_tol of f = |Dx|² - sigma² = 0, the tolerance of
+    GAP_TOLERANCE but never below the round-off of f for positions of this magnitude."""
+    sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
+    sigma2 = sigma * sigma
+    scale = 0.0
+    for c in range(3):
+        scale += abs(F[i, X0 + c]) + abs(F[j, X0 + c])
+    return sigma, sigma2, max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
+
+
+@nb.njit(cache=True, _nrt=False)
+def contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period):
     """First time in [t_start, t_end) at which spheres i and j come into contact while approaching; inf if none.
 
-    Arrays as in State (t0, x0, v0, a, tau, diameter); periods 0 for open dimensions.
+    F: the state table (engine/layout.py); periods 0 for open dimensions.
     Returns (time, iterations). A pair already touching or overlapping and approaching at t_start returns t_start.
     iterations = -1: the search stopped after MAX_ITERATIONS steps at the returned time, before which there is no
     contact; it must be resumed from there (the collision engine queues it as a re-check event).
     """
-    sigma = 0.5 * (diameter[i] + diameter[j])
-    sigma2 = sigma * sigma
-    # the tolerance, but never below the round-off of f = |Dx|² - sigma² for positions of this magnitude
-    scale = abs(x0[i, 0]) + abs(x0[i, 1]) + abs(x0[i, 2]) + abs(x0[j, 0]) + abs(x0[j, 1]) + abs(x0[j, 2])
-    f_tol = max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
-    ti = tau[i]
-    tj = tau[j]
+    sigma, sigma2, f_tol = _contact_tolerance(F, i, j)
+    ti = F[i, TAU]
+    tj = F[j, TAU]
     t = t_start
     for it in range(MAX_ITERATIONS):
-        dx2, dxdv, dv2, da2, bi2, bj2, ei, ej = pair_state(t0, x0, v0, a, tau, i, j, t, ballistic, lateral_period,
-                                                            vertical_period)
+        dx2, dxdv, dv2, da2, bi2, bj2, ei, ej = pair_state(F, i, j, t, ballistic, lateral_period, vertical_period)
         f = dx2 - sigma2
         fp = 2.0 * dxdv
         remaining = t_end - t
@@ -134,17 +142,16 @@ def contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, 
 
 
 @nb.njit(cache=True, _nrt=False)
-def relative_motion_is_straight(a, tau, i, j, ballistic):
+def relative_motion_is_straight(F, i, j, ballistic):
     """Whether the relative path of i and j is a straight line in some time variable: the same acceleration
     (ballistic), or the same tau and the same terminal velocity (relaxation: then Dx(t) = Dx + Dv tau (1 - e^(-s/tau)))."""
-    if not ballistic and tau[i] != tau[j]:
+    if not ballistic and F[i, TAU] != F[j, TAU]:
         return False
-    return a[i, 0] == a[j, 0] and a[i, 1] == a[j, 1] and a[i, 2] == a[j, 2]
+    return F[i, A] == F[j, A] and F[i, A + 1] == F[j, A + 1] and F[i, A + 2] == F[j, A + 2]
 
 
 @nb.njit(cache=True, _nrt=False)
-def straight_contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period,
-                          vertical_period):
+def straight_contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period):
     """contact_time for a pair whose relative motion is straight (see :func:`relative_motion_is_straight`), in closed
     form: with Dx, Dv at t_start, |Dx + Dv y|² = sigma² is a quadratic in y, its smaller root y* is taken in the stable
     form y* = (|Dx|² - sigma²) / (-Dx.Dv + sqrt((Dx.Dv)² - |Dv|² (|Dx|² - sigma²))), and the time follows from y:
@@ -152,12 +159,8 @@ def straight_contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ba
     Touching pairs follow contact_time's rules (a straight relative path that is not approaching never returns).
     Returns (time, 0) like contact_time.
     """
-    sigma = 0.5 * (diameter[i] + diameter[j])
-    sigma2 = sigma * sigma
-    scale = abs(x0[i, 0]) + abs(x0[i, 1]) + abs(x0[i, 2]) + abs(x0[j, 0]) + abs(x0[j, 1]) + abs(x0[j, 2])
-    f_tol = max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
-    dx2, dxdv, dv2, _, _, _, _, _ = pair_state(t0, x0, v0, a, tau, i, j, t_start, ballistic, lateral_period,
-                                               vertical_period)
+    sigma, sigma2, f_tol = _contact_tolerance(F, i, j)
+    dx2, dxdv, dv2, _, _, _, _, _ = pair_state(F, i, j, t_start, ballistic, lateral_period, vertical_period)
     f = dx2 - sigma2
     if not dxdv < 0.0:
         return math.inf, 0     # receding or at rest relative to each other: a straight path never closes in
@@ -170,7 +173,7 @@ def straight_contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ba
     if ballistic:
         h = y
     else:
-        ti = tau[i]
+        ti = F[i, TAU]
         if not y < ti:
             return math.inf, 0
         h = -ti * math.log1p(-y / ti)
@@ -181,101 +184,100 @@ def straight_contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ba
 
 
 @nb.njit(cache=True, _nrt=False)
-def predict_contact(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period, vertical_period,
-                    closed_form):
+def predict_contact(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period, closed_form):
     """The first contact of i and j in [t_start, t_end) (see contact_time): in closed form where the relative motion
     is straight and ``closed_form`` is on (Params.contact_solver = "auto"), by the safe root search otherwise."""
-    if closed_form and relative_motion_is_straight(a, tau, i, j, ballistic):
-        return straight_contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period,
-                                     vertical_period)
-    return contact_time(t0, x0, v0, a, tau, diameter, i, j, t_start, t_end, ballistic, lateral_period,
-                        vertical_period)
+    if closed_form and relative_motion_is_straight(F, i, j, ballistic):
+        return straight_contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period)
+    return contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period)
 
 
 @nb.njit(cache=True)
-def _line_of_centres(x0, i, j, lateral_period, vertical_period):
+def _line_of_centres(F, i, j, lateral_period, vertical_period):
     """The unit vector from i to j (minimum image), both based at the same time."""
-    d0 = minimum_image(x0[j, 0] - x0[i, 0], lateral_period)
-    d1 = minimum_image(x0[j, 1] - x0[i, 1], vertical_period)
-    d2 = minimum_image(x0[j, 2] - x0[i, 2], lateral_period)
+    d0 = minimum_image(F[j, X0] - F[i, X0], lateral_period)
+    d1 = minimum_image(F[j, X0 + 1] - F[i, X0 + 1], vertical_period)
+    d2 = minimum_image(F[j, X0 + 2] - F[i, X0 + 2], lateral_period)
     norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     return d0 / norm, d1 / norm, d2 / norm
 
 
 @nb.njit(cache=True, _nrt=False)
-def resolve(state, i, j, t, phys):
-    """Apply the collision impulse to pair (i, j), both re-based at time t. Returns the normal approach speed g.n.
+def resolve(F, i, j, P):
+    """Apply the collision impulse to pair (i, j), both re-based at the contact time. Returns the normal approach
+    speed g.n.
 
     A pair that is not approaching (g.n <= 0) is left unchanged and the (non-positive) value is returned.
     """
-    n0, n1, n2 = _line_of_centres(state.x0, i, j, phys.lateral_period, phys.vertical_period)
-    ri = 0.5 * state.diameter[i]
-    rj = 0.5 * state.diameter[j]
-    mi = state.mass[i]
-    mj = state.mass[j]
+    n0, n1, n2 = _line_of_centres(F, i, j, P[P_PERIODS], P[P_PERIODS + 1])
+    ri = 0.5 * F[i, DIAMETER]
+    rj = 0.5 * F[j, DIAMETER]
+    mi = F[i, MASS]
+    mj = F[j, MASS]
     # contact-point relative velocity g = (v_i - v_j) + (r_i w_i + r_j w_j) x n
-    wx = ri * state.omega[i, 0] + rj * state.omega[j, 0]
-    wy = ri * state.omega[i, 1] + rj * state.omega[j, 1]
-    wz = ri * state.omega[i, 2] + rj * state.omega[j, 2]
-    g0 = state.v0[i, 0] - state.v0[j, 0] + (wy * n2 - wz * n1)
-    g1 = state.v0[i, 1] - state.v0[j, 1] + (wz * n0 - wx * n2)
-    g2 = state.v0[i, 2] - state.v0[j, 2] + (wx * n1 - wy * n0)
+    wx = ri * F[i, OMEGA] + rj * F[j, OMEGA]
+    wy = ri * F[i, OMEGA + 1] + rj * F[j, OMEGA + 1]
+    wz = ri * F[i, OMEGA + 2] + rj * F[j, OMEGA + 2]
+    g0 = F[i, V0] - F[j, V0] + (wy * n2 - wz * n1)
+    g1 = F[i, V0 + 1] - F[j, V0 + 1] + (wz * n0 - wx * n2)
+    g2 = F[i, V0 + 2] - F[j, V0 + 2] + (wx * n1 - wy * n0)
     # normal approach speed of the centres (rotation does not move the centres along n)
     gn = g0 * n0 + g1 * n1 + g2 * n2
     if not gn > 0.0:
         return gn
-    e = phys.restitution if gn > phys.inelastic_threshold else 1.0
-    beta = phys.tangential_restitution
+    e = P[P_RESTITUTION] if gn > P[P_INELASTIC] else 1.0
+    beta = P[P_BETA]
+    rotation = P[P_ROTATION] != 0.0
     mstar = mi * mj / (mi + mj)
     gt0 = g0 - gn * n0
     gt1 = g1 - gn * n1
     gt2 = g2 - gn * n2
     cn = -(1.0 + e) * mstar * gn
-    ct = -(1.0 + beta) * (2.0 / 7.0) * mstar if phys.rotation else 0.0
+    ct = -(1.0 + beta) * (2.0 / 7.0) * mstar if rotation else 0.0
     j0 = cn * n0 + ct * gt0
     j1 = cn * n1 + ct * gt1
     j2 = cn * n2 + ct * gt2
-    state.v0[i, 0] += j0 / mi
-    state.v0[i, 1] += j1 / mi
-    state.v0[i, 2] += j2 / mi
-    state.v0[j, 0] -= j0 / mj
-    state.v0[j, 1] -= j1 / mj
-    state.v0[j, 2] -= j2 / mj
+    F[i, V0] += j0 / mi
+    F[i, V0 + 1] += j1 / mi
+    F[i, V0 + 2] += j2 / mi
+    F[j, V0] -= j0 / mj
+    F[j, V0 + 1] -= j1 / mj
+    F[j, V0 + 2] -= j2 / mj
     # the pair must leave receding in the stored numbers: where e gn is below the round-off of the velocities
     # (e = 0, or an elastic bounce at a round-off-level approach speed), the new g.n could still be >= 0 and the
     # same contact would be found again at once, without end. Raise the separation speed to a few ulps instead.
-    floor = 64.0 * 2.220446049250313e-16 * (abs(state.v0[i, 0]) + abs(state.v0[i, 1]) + abs(state.v0[i, 2])
-                                           + abs(state.v0[j, 0]) + abs(state.v0[j, 1]) + abs(state.v0[j, 2])
-                                           + abs(state.a[i, 0]) + abs(state.a[i, 1]) + abs(state.a[i, 2])
-                                           + abs(state.a[j, 0]) + abs(state.a[j, 1]) + abs(state.a[j, 2]))
-    after = ((state.v0[i, 0] - state.v0[j, 0]) * n0 + (state.v0[i, 1] - state.v0[j, 1]) * n1
-             + (state.v0[i, 2] - state.v0[j, 2]) * n2)
+    floor = 64.0 * 2.220446049250313e-16 * (abs(F[i, V0]) + abs(F[i, V0 + 1]) + abs(F[i, V0 + 2])
+                                           + abs(F[j, V0]) + abs(F[j, V0 + 1]) + abs(F[j, V0 + 2])
+                                           + abs(F[i, A]) + abs(F[i, A + 1]) + abs(F[i, A + 2])
+                                           + abs(F[j, A]) + abs(F[j, A + 1]) + abs(F[j, A + 2]))
+    after = ((F[i, V0] - F[j, V0]) * n0 + (F[i, V0 + 1] - F[j, V0 + 1]) * n1
+             + (F[i, V0 + 2] - F[j, V0 + 2]) * n2)
     if after > -floor:
         extra = (after + floor) * mstar
-        state.v0[i, 0] -= extra * n0 / mi
-        state.v0[i, 1] -= extra * n1 / mi
-        state.v0[i, 2] -= extra * n2 / mi
-        state.v0[j, 0] += extra * n0 / mj
-        state.v0[j, 1] += extra * n1 / mj
-        state.v0[j, 2] += extra * n2 / mj
-    if phys.rotation:
+        F[i, V0] -= extra * n0 / mi
+        F[i, V0 + 1] -= extra * n1 / mi
+        F[i, V0 + 2] -= extra * n2 / mi
+        F[j, V0] += extra * n0 / mj
+        F[j, V0 + 1] += extra * n1 / mj
+        F[j, V0 + 2] += extra * n2 / mj
+    if rotation:
         # n x J
         c0 = n1 * j2 - n2 * j1
         c1 = n2 * j0 - n0 * j2
         c2 = n0 * j1 - n1 * j0
         ii = 0.4 * mi * ri * ri
         ij = 0.4 * mj * rj * rj
-        state.omega[i, 0] += ri * c0 / ii
-        state.omega[i, 1] += ri * c1 / ii
-        state.omega[i, 2] += ri * c2 / ii
-        state.omega[j, 0] += rj * c0 / ij
-        state.omega[j, 1] += rj * c1 / ij
-        state.omega[j, 2] += rj * c2 / ij
+        F[i, OMEGA] += ri * c0 / ii
+        F[i, OMEGA + 1] += ri * c1 / ii
+        F[i, OMEGA + 2] += ri * c2 / ii
+        F[j, OMEGA] += rj * c0 / ij
+        F[j, OMEGA + 1] += rj * c1 / ij
+        F[j, OMEGA + 2] += rj * c2 / ij
     return gn
 
 
 @nb.njit(cache=True, _nrt=False)
-def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_period):
+def separate_pressed(F, i, j, t_c, ballistic, lateral_period, vertical_period):
     """After the impulse of pair (i, j) (both based at the contact time, drag set): where the pair's own accelerations
     press it together, raise its normal separation speed to A t_c / 2, so that it stays apart for about t_c
     (Params.contact_duration). Returns True where it acted.
@@ -287,22 +289,22 @@ def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_perio
     """
     if not t_c > 0.0:
         return False
-    n0, n1, n2 = _line_of_centres(state.x0, i, j, lateral_period, vertical_period)
-    mi = state.mass[i]
-    mj = state.mass[j]
+    n0, n1, n2 = _line_of_centres(F, i, j, lateral_period, vertical_period)
+    mi = F[i, MASS]
+    mj = F[j, MASS]
     mstar = mi * mj / (mi + mj)
     approach = 0.0      # (v_i - v_j) . n: > 0 approaching
     for c in range(3):
-        approach += (state.v0[i, c] - state.v0[j, c]) * (n0 if c == 0 else (n1 if c == 1 else n2))
+        approach += (F[i, V0 + c] - F[j, V0 + c]) * (n0 if c == 0 else (n1 if c == 1 else n2))
     press = 0.0         # (dv_i/dt - dv_j/dt) . n at zero relative normal velocity: > 0 pressed together
     for c in range(3):
         n = n0 if c == 0 else (n1 if c == 1 else n2)
         if ballistic:
-            press += (state.a[i, c] - state.a[j, c]) * n
+            press += (F[i, A + c] - F[j, A + c]) * n
         else:
-            vi = state.v0[i, c] - mstar / mi * approach * n
-            vj = state.v0[j, c] + mstar / mj * approach * n
-            press += ((state.a[i, c] - vi) / state.tau[i] - (state.a[j, c] - vj) / state.tau[j]) * n
+            vi = F[i, V0 + c] - mstar / mi * approach * n
+            vj = F[j, V0 + c] + mstar / mj * approach * n
+            press += ((F[i, A + c] - vi) / F[i, TAU] - (F[j, A + c] - vj) / F[j, TAU]) * n
     if not press > 0.0:
         return False
     wanted = 0.5 * press * t_c
@@ -311,6 +313,6 @@ def separate_pressed(state, i, j, t_c, ballistic, lateral_period, vertical_perio
         return False
     for c in range(3):
         n = n0 if c == 0 else (n1 if c == 1 else n2)
-        state.v0[i, c] -= mstar / mi * extra * n
-        state.v0[j, c] += mstar / mj * extra * n
+        F[i, V0 + c] -= mstar / mi * extra * n
+        F[j, V0 + c] += mstar / mj * extra * n
     return True

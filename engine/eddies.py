@@ -10,45 +10,48 @@ import math
 
 import numba as nb
 
-from .flow import turbulence_at
+from .flow import turbulence_from
+from .layout import (EDDIES, P_CROSSING, P_DRAG_MODE, P_FLOW, P_NU, P_ORIGIN_Y, P_TURBULENCE, T_EDDY, TAU, UF, V0,
+                     X0)
 from .motion import set_drag
 from .rng import eddy_normals
 
 
 @nb.njit(cache=True, _nrt=False)
-def new_eddy(state, i, t, phys):
+def new_eddy(F, I, key, i, t, P):
     """Give particle ``i`` (already re-based at time ``t``) a new eddy; set its drag and the eddy's end time.
 
     Returns False if the local turbulence is undefined (a particle at or below the decay law's virtual origin).
     """
-    flow = phys.flow
-    mean_flow = flow[1]
-    if not phys.turbulence:
-        state.uf[i, 0] = 0.0
-        state.uf[i, 1] = mean_flow
-        state.uf[i, 2] = 0.0
-        set_drag(state, i, phys.drag_mode, phys.nu)
-        state.t_eddy[i] = math.inf
+    mean_flow = P[P_FLOW + 1]
+    drag_mode = int(P[P_DRAG_MODE])
+    if P[P_TURBULENCE] == 0.0:
+        F[i, UF] = 0.0
+        F[i, UF + 1] = mean_flow
+        F[i, UF + 2] = 0.0
+        set_drag(F, i, drag_mode, P[P_NU])
+        F[i, T_EDDY] = math.inf
         return True
-    var_lat, var_str, k, eps, t_i = turbulence_at(flow, state.x0[i, 1] + phys.origin_y)
+    var_lat, var_str, k, eps, t_i = turbulence_from(P, P_FLOW, F[i, X0 + 1] + P[P_ORIGIN_Y])
     if not (t_i > 0.0 and var_lat >= 0.0):
         return False
-    z0, z1, z2 = eddy_normals(state.key[i], state.eddy_count[i])
-    state.eddy_count[i] += 1
+    z0, z1, z2 = eddy_normals(key[i], I[i, EDDIES])
+    I[i, EDDIES] += 1
     s_lat = math.sqrt(var_lat)
-    state.uf[i, 0] = s_lat * z0
-    state.uf[i, 1] = mean_flow + math.sqrt(var_str) * z1
-    state.uf[i, 2] = s_lat * z2
-    set_drag(state, i, phys.drag_mode, phys.nu)
+    F[i, UF] = s_lat * z0
+    F[i, UF + 1] = mean_flow + math.sqrt(var_str) * z1
+    F[i, UF + 2] = s_lat * z2
+    set_drag(F, i, drag_mode, P[P_NU])
     lifetime = t_i
-    if phys.crossing:
+    if P[P_CROSSING] != 0.0:
         length = math.sqrt(2.0 * k / 3.0) * t_i
         slip2 = 0.0
         for c in range(3):
-            d = state.uf[i, c] - state.v0[i, c]
+            d = F[i, UF + c] - F[i, V0 + c]
             slip2 += d * d
-        reach = state.tau[i] * math.sqrt(slip2)
+        tau = F[i, TAU]
+        reach = tau * math.sqrt(slip2)
         if length < reach:
-            lifetime = min(lifetime, -state.tau[i] * math.log1p(-length / reach))
-    state.t_eddy[i] = t + lifetime
+            lifetime = min(lifetime, -tau * math.log1p(-length / reach))
+    F[i, T_EDDY] = t + lifetime
     return True

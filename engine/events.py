@@ -1,47 +1,48 @@
 """A particle's own events: eddy changes and drag-factor refreshes, at exact times along its trajectory.
 
-Each particle carries the times of its next eddy change (``t_eddy``) and of its next drag refresh (``t_refresh``); its
+Each particle carries the times of its next eddy change (T_EDDY) and of its next drag refresh (T_REFRESH); its
 next own event is the earlier of the two. Between its events nothing happens to a particle: it is evaluated lazily.
 """
 
 import numba as nb
 
 from .eddies import new_eddy
+from .layout import P_BALLISTIC, P_DRAG_MODE, P_NU, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH
 from .motion import move_to, set_drag
 
 
 @nb.njit(cache=True, _nrt=False)
-def own_event(state, i, t, phys):
+def own_event(F, I, key, i, t, P):
     """Particle ``i``'s next own event at time ``t``: an eddy change, or a drag-factor refresh.
 
     Returns False if the turbulence at the particle's height is undefined (see engine/flow.py)."""
-    move_to(state, i, t, phys.ballistic)
-    if state.t_eddy[i] <= state.t_refresh[i]:
-        ok = new_eddy(state, i, t, phys)
+    move_to(F, i, t, P[P_BALLISTIC] != 0.0)
+    if F[i, T_EDDY] <= F[i, T_REFRESH]:
+        ok = new_eddy(F, I, key, i, t, P)
     else:
-        set_drag(state, i, phys.drag_mode, phys.nu)
+        set_drag(F, i, int(P[P_DRAG_MODE]), P[P_NU])
         ok = True
-    state.t_refresh[i] = t + phys.refresh
-    state.stamp[i] += 1
+    F[i, T_REFRESH] = t + P[P_REFRESH]
+    I[i, STAMP] += 1
     return ok
 
 
 @nb.njit(cache=True, _nrt=False)
-def own_events_before(state, i, t, phys):
+def own_events_before(F, I, key, i, t, P):
     """Process particle ``i``'s own events strictly before ``t``. False if the turbulence became undefined."""
     while True:
-        tn = min(state.t_eddy[i], state.t_refresh[i])
+        tn = min(F[i, T_EDDY], F[i, T_REFRESH])
         if not tn < t:
             return True
-        if not own_event(state, i, tn, phys):
+        if not own_event(F, I, key, i, tn, P):
             return False
 
 
 @nb.njit(cache=True, _nrt=False)
-def start_particles(state, phys):
-    """First eddy (or mean-flow drag) for every particle at its clock t0. Returns the first bad index or -1."""
-    for i in range(state.t0.shape[0]):
-        state.t_refresh[i] = state.t0[i] + phys.refresh
-        if not new_eddy(state, i, state.t0[i], phys):
+def start_particles(F, I, key, P):
+    """First eddy (or mean-flow drag) for every particle at its clock T0. Returns the first bad index or -1."""
+    for i in range(F.shape[0]):
+        F[i, T_REFRESH] = F[i, T0] + P[P_REFRESH]
+        if not new_eddy(F, I, key, i, F[i, T0], P):
             return i
     return -1

@@ -38,7 +38,14 @@ def flow_tuple(params):
 
 @nb.njit(cache=True, _nrt=False)
 def turbulence_at(flow, y):
-    """(lateral variance m²/s², streamwise variance m²/s², k m²/s², eps m²/s³, T_I s) at height ``y`` (m).
+    """(lateral variance m²/s², streamwise variance m²/s², k m²/s², eps m²/s³, T_I s) at height ``y`` (m), for the
+    constants ``flow`` of :func:`flow_tuple` (see :func:`turbulence_from`)."""
+    return turbulence_from(flow, 0, y)
+
+
+@nb.njit(cache=True, _nrt=False)
+def turbulence_from(c, off, y):
+    """:func:`turbulence_at` with the flow constants at c[off:off + 11] (the engine keeps them in its packed constants).
 
     For the decaying law, heights at or below the virtual origin have no defined turbulence: returns NaNs there
     (the caller reports it). "At" means within ORIGIN_TOLERANCE (in units of M): the eddy lifetime
@@ -46,17 +53,17 @@ def turbulence_at(flow, y):
     towards it would need infinitely many ever shorter eddies to get there (a Zeno sequence: advance() never
     returned). With the tolerance it reaches the error after a finite number of eddies.
     """
-    V = flow[1]
-    M = flow[2]
-    a_lat = flow[3]
-    a_str = flow[4]
-    xi0 = flow[5]
-    n = flow[6]
-    C = flow[7]
-    if flow[0] == 1.0:
-        var_lat_h = flow[8]
-        var_str_h = flow[9]
-        t_h = flow[10]
+    V = c[off + 1]
+    M = c[off + 2]
+    a_lat = c[off + 3]
+    a_str = c[off + 4]
+    xi0 = c[off + 5]
+    n = c[off + 6]
+    C = c[off + 7]
+    if c[off] == 1.0:
+        var_lat_h = c[off + 8]
+        var_str_h = c[off + 9]
+        t_h = c[off + 10]
         k = var_lat_h + 0.5 * var_str_h
         return var_lat_h, var_str_h, k, (C * k / t_h if t_h > 0 else math.inf), t_h
     s = y / M - xi0

@@ -29,6 +29,8 @@ import math
 import numba as nb
 import numpy as np
 
+from .layout import A, DIAMETER, SETTLING, T0, TAU, TAU_STOKES, UF, V0, X0
+
 DRAG_MODE = {"schiller-naumann": 0, "stokes": 1, "none": 2}
 
 
@@ -60,39 +62,41 @@ def weights_from_decay(s, tau, em1):
 
 
 @nb.njit(cache=True, _nrt=False)
-def move_to(state, i, t, ballistic):
-    """Re-base particle ``i``'s trajectory at time ``t`` (its local clock jumps to t)."""
-    s = t - state.t0[i]
+def move_to(F, i, t, ballistic):
+    """Re-base particle ``i``'s trajectory (a row of the state table F, engine/state.py) at time ``t``: its local
+    clock jumps to t."""
+    s = t - F[i, T0]
     if s == 0.0:
         return
-    wa, wb, wc, wd = path_weights(s, state.tau[i], ballistic)
+    wa, wb, wc, wd = path_weights(s, F[i, TAU], ballistic)
     for c in range(3):
-        a = state.a[i, c]
-        v0 = state.v0[i, c]
-        state.x0[i, c] += wa * a + wb * v0
-        state.v0[i, c] = wc * a + wd * v0
-    state.t0[i] = t
+        a = F[i, A + c]
+        v0 = F[i, V0 + c]
+        F[i, X0 + c] += wa * a + wb * v0
+        F[i, V0 + c] = wc * a + wd * v0
+    F[i, T0] = t
 
 
 @nb.njit(cache=True, _nrt=False)
-def set_drag(state, i, drag_mode, nu):
-    """Evaluate f from the current slip |u - u_p| and set tau and the terminal velocity a of the interval."""
+def set_drag(F, i, drag_mode, nu):
+    """Evaluate f from the current slip |u - u_p| and set tau and the terminal velocity a of the interval (row i of
+    the state table F: columns as in engine/state.py)."""
     if drag_mode == 2:
-        state.tau[i] = math.inf
-        state.a[i, 0] = 0.0
-        state.a[i, 1] = -state.settling_acceleration[i]
-        state.a[i, 2] = 0.0
+        F[i, TAU] = math.inf
+        F[i, A] = 0.0
+        F[i, A + 1] = -F[i, SETTLING]
+        F[i, A + 2] = 0.0
         return
     slip2 = 0.0
     for c in range(3):
-        d = state.uf[i, c] - state.v0[i, c]
+        d = F[i, UF + c] - F[i, V0 + c]
         slip2 += d * d
-    reynolds = math.sqrt(slip2) * state.diameter[i] / nu
-    tau = state.tau_stokes[i] / drag_factor(drag_mode, reynolds)
-    state.tau[i] = tau
-    state.a[i, 0] = state.uf[i, 0]
-    state.a[i, 1] = state.uf[i, 1] - state.settling_acceleration[i] * tau
-    state.a[i, 2] = state.uf[i, 2]
+    reynolds = math.sqrt(slip2) * F[i, DIAMETER] / nu
+    tau = F[i, TAU_STOKES] / drag_factor(drag_mode, reynolds)
+    F[i, TAU] = tau
+    F[i, A] = F[i, UF]
+    F[i, A + 1] = F[i, UF + 1] - F[i, SETTLING] * tau
+    F[i, A + 2] = F[i, UF + 2]
 
 
 def stokes_time(density, diameter, dynamic_viscosity):

@@ -1,11 +1,12 @@
 """The statistics pass: moments of every trajectory at the sample times, summed over fixed chunks of the particles.
 
-A pass covers a batch of consecutive samples k0 .. k0 + nb - 1 (t_k = k * sample_interval): each of NCHUNK fixed chunks of the particles walks through the batch's sample times, processes its particles' own
-events before each (without collisions; with collisions the event loop has done that already) and adds their
-moments (engine/stats.py) to its own sums; R11 sums of the stations started before the batch are added as it goes,
-and every particle's lateral velocity at each sample is kept, so that a station which the puff's mean height
-reaches inside the batch can be started afterwards from those. The chunks' sums are added in chunk order, so the
-statistics do not depend on the number of threads.
+A pass covers a batch of consecutive samples k0 .. k0 + nb - 1 (t_k = k * sample_interval): each of NCHUNK fixed
+chunks of the particles walks through the batch's sample times, processes its particles' own events before each
+(without collisions; with collisions the event loop has done that already) and adds their moments (engine/stats.py)
+to its own sums; R11 sums of the stations started before the batch are added as it goes, and every particle's
+lateral velocity at each sample is kept, so that a station which the puff's mean height reaches inside the batch can
+be started afterwards from those. The chunks' sums are added in chunk order, so the statistics do not depend on the
+number of threads.
 """
 
 import math
@@ -15,10 +16,16 @@ import numba as nb
 import numpy as np
 
 from .events import own_events_before
+from .layout import A, P_BALLISTIC, P_ORIGIN_Y, SPECIES, T0, T_EDDY, T_REFRESH, TAU, V0, X0, X_RELEASE
 from .motion import path_weights, weights_from_decay
 from .stats import NCHUNK, NQ, Q_DX, Q_DY, Q_DY2, Q_DZ, Q_N, Q_U2, Q_UX, Q_UY, Q_UY2, Q_UZ, Q_X2, Q_Y, Q_Y2
 
-BATCH = 16          # samples per parallel region without collisions (one region per batch, not per sample)
+BATCH = 16          # samples per threaded pass without collisions (one hand-off per batch, not per sample)
+
+# columns of SampleBuffers.decay: e^(-(t_k - t0)/tau) at the last sample, carried from sample to sample while the
+# trajectory (t0, tau) stays the same (a multiplication instead of an exponential: the statistics need no more than
+# its ~1e-15 relative accuracy), the factor e^(-dt/tau) from one sample to the next, and the (t0, tau) it belongs to
+D_DECAY, D_STEP, D_T0, D_TAU = range(4)
 
 
 class Observations(NamedTuple):
@@ -39,246 +46,222 @@ class SampleBuffers(NamedTuple):
     rbuf: np.ndarray         # (NCHUNK, BATCH, n_st, S) R11 sums per chunk
     bad: np.ndarray          # (NCHUNK,) int64, a particle whose turbulence became undefined, or -1
     lag0: np.ndarray         # (n_st,) int64, lag of the batch's first sample for stations started before it
-    decay: np.ndarray        # (N,) e^(-(t_k - t0)/tau) at the last sample, carried from sample to sample
-    decay_step: np.ndarray   # (N,) e^(-dt/tau): the factor from one sample to the next on the same trajectory
-    decay_t0: np.ndarray     # (N,) the trajectory (t0, tau) that decay belongs to; NaN: none yet
-    decay_tau: np.ndarray    # (N,)
+    decay: np.ndarray        # (N, 4) the carried decay factors (columns D_*)
 
 
 def sample_buffers(n, n_species, n_stations) -> SampleBuffers:
+    decay = np.zeros((n, 4))
+    decay[:, D_T0] = np.nan
     return SampleBuffers(np.zeros((BATCH, n, 2)), np.zeros((NCHUNK, BATCH, n_species, NQ)),
                          np.zeros((NCHUNK, BATCH, max(n_stations, 1), n_species)), np.full(NCHUNK, -1, np.int64),
-                         np.full(max(n_stations, 1), -1, np.int64), np.zeros(n), np.zeros(n), np.full(n, np.nan),
-                         np.full(n, np.nan))
-
-
-@nb.njit(cache=True, _nrt=False)
-def _chunk(c, state, phys, obs, buf, k0, nb_, dt, own_events):
-    """One chunk of the batch (see the module docstring). Writes buf.mbuf[c], buf.rbuf[c], buf.bad[c]."""
-    n = state.t0.shape[0]
-    lo = c * n // NCHUNK
-    hi = (c + 1) * n // NCHUNK
-    n_species = obs.moments.shape[1]
-    n_st = obs.station_k.shape[0]
-    n_lag = obs.r11.shape[1]
-    mbuf = buf.mbuf
-    rbuf = buf.rbuf
-    vbuf = buf.vbuf
-    lag0 = buf.lag0
-    decay = buf.decay
-    decay_step = buf.decay_step
-    decay_t0 = buf.decay_t0
-    decay_tau = buf.decay_tau
-    t0 = state.t0
-    x0 = state.x0
-    v0 = state.v0
-    a = state.a
-    tau = state.tau
-    species = state.species
-    xr = state.x_release
-    uref = obs.uref
-    ballistic = phys.ballistic
-    oy = phys.origin_y
-    buf.bad[c] = -1
-    for b in range(nb_):
-        for sp in range(n_species):
-            for q in range(NQ):
-                mbuf[c, b, sp, q] = 0.0
-            for st in range(n_st):
-                rbuf[c, b, st, sp] = 0.0
-    for b in range(nb_):
-        t = (k0 + b) * dt
-        # single species: the sums in registers (most scenes); several: through the chunk's buffer
-        s_n = 0.0
-        s_y = 0.0
-        s_y2 = 0.0
-        s_x2 = 0.0
-        s_ux = 0.0
-        s_uz = 0.0
-        s_u2 = 0.0
-        s_uy = 0.0
-        s_uy2 = 0.0
-        s_dx = 0.0
-        s_dz = 0.0
-        s_dy = 0.0
-        s_dy2 = 0.0
-        any_lag = False
-        for st in range(n_st):
-            if lag0[st] >= 0 and lag0[st] + b < n_lag:
-                any_lag = True
-        for i in range(lo, hi):
-            if own_events and min(state.t_eddy[i], state.t_refresh[i]) < t:
-                if not own_events_before(state, i, t, phys):
-                    buf.bad[c] = i
-                    return
-            s_i = t - t0[i]
-            if ballistic:
-                wa, wb, wc, wd = path_weights(s_i, tau[i], ballistic)
-            else:
-                # e^(-s/tau) carried from the previous sample while the trajectory is the same (a multiplication
-                # instead of an exponential: the statistics need no more than its ~1e-15 relative accuracy)
-                ti = tau[i]
-                if decay_t0[i] == t0[i] and decay_tau[i] == ti:
-                    e = decay[i] * decay_step[i]
-                else:
-                    e = math.exp(-s_i / ti)
-                    decay_step[i] = math.exp(-dt / ti)
-                    decay_t0[i] = t0[i]
-                    decay_tau[i] = ti
-                decay[i] = e
-                wa, wb, wc, wd = weights_from_decay(s_i, ti, 1.0 - e)
-            x = x0[i, 0] + wa * a[i, 0] + wb * v0[i, 0]
-            y = x0[i, 1] + wa * a[i, 1] + wb * v0[i, 1]
-            z = x0[i, 2] + wa * a[i, 2] + wb * v0[i, 2]
-            vx = wc * a[i, 0] + wd * v0[i, 0]
-            vy = wc * a[i, 1] + wd * v0[i, 1]
-            vz = wc * a[i, 2] + wd * v0[i, 2]
-            dx = x - xr[i, 0]
-            dy = y - xr[i, 1]
-            dz = z - xr[i, 2]
-            ya = y + oy     # the height (positions are held relative to the release: Physics.origin_y)
-            vbuf[b, i, 0] = vx
-            vbuf[b, i, 1] = vz
-            if n_species == 1:
-                s_n += 1.0
-                s_y += ya
-                s_y2 += ya * ya
-                s_x2 += dx * dx + dz * dz
-                s_ux += vx
-                s_uz += vz
-                s_u2 += vx * vx + vz * vz
-                s_uy += vy
-                s_uy2 += vy * vy
-                s_dx += dx
-                s_dz += dz
-                s_dy += dy
-                s_dy2 += dy * dy
-                sp = 0
-            else:
-                sp = species[i]
-                m = mbuf[c, b, sp]
-                m[Q_N] += 1.0
-                m[Q_Y] += ya
-                m[Q_Y2] += ya * ya
-                m[Q_X2] += dx * dx + dz * dz
-                m[Q_UX] += vx
-                m[Q_UZ] += vz
-                m[Q_U2] += vx * vx + vz * vz
-                m[Q_UY] += vy
-                m[Q_UY2] += vy * vy
-                m[Q_DX] += dx
-                m[Q_DZ] += dz
-                m[Q_DY] += dy
-                m[Q_DY2] += dy * dy
-            if any_lag:
-                for st in range(n_st):
-                    if lag0[st] >= 0 and lag0[st] + b < n_lag:
-                        rbuf[c, b, st, sp] += vx * uref[st, i, 0] + vz * uref[st, i, 1]
-        if n_species == 1:
-            m = mbuf[c, b, 0]
-            m[Q_N] = s_n
-            m[Q_Y] = s_y
-            m[Q_Y2] = s_y2
-            m[Q_X2] = s_x2
-            m[Q_UX] = s_ux
-            m[Q_UZ] = s_uz
-            m[Q_U2] = s_u2
-            m[Q_UY] = s_uy
-            m[Q_UY2] = s_uy2
-            m[Q_DX] = s_dx
-            m[Q_DZ] = s_dz
-            m[Q_DY] = s_dy
-            m[Q_DY2] = s_dy2
+                         np.full(max(n_stations, 1), -1, np.int64), decay)
 
 
 @nb.njit(cache=True, nogil=True, _nrt=False)
-def sample_chunks(c_lo, c_hi, state, phys, obs, buf, k0, nb_, dt, own_events):
-    """Chunks c_lo .. c_hi - 1 of the batch of samples k0 .. k0 + nb_ - 1 at t_k = k dt (see the module docstring);
-    ``own_events``: process each particle's own events before each sample (independent particles). Releases the GIL:
-    several threads may take disjoint chunk ranges. Call :func:`finish_batch` afterwards."""
+def sample_chunks(c_lo, c_hi, F, I, key, P, uref, vbuf, mbuf, rbuf, bad, lag0, decay, n_lag, k0, nb_, dt,
+                  own_events):
+    """Chunks c_lo .. c_hi - 1 of the batch of samples k0 .. k0 + nb_ - 1 at t_k = k dt (see the module docstring):
+    writes mbuf[c], rbuf[c] (R11 sums of the stations with lag0 >= 0), vbuf and bad[c]. ``own_events``: process each
+    particle's own events before each sample (independent particles). Releases the GIL: several threads may take
+    disjoint chunk ranges. Call :func:`finish_batch` afterwards."""
+    n = F.shape[0]
+    n_species = mbuf.shape[2]
+    n_st = lag0.shape[0]
+    ballistic = P[P_BALLISTIC] != 0.0
+    oy = P[P_ORIGIN_Y]
     for c in range(c_lo, c_hi):
-        _chunk(c, state, phys, obs, buf, k0, nb_, dt, own_events)
+        lo = c * n // NCHUNK
+        hi = (c + 1) * n // NCHUNK
+        bad[c] = -1
+        for b in range(nb_):
+            for sp in range(n_species):
+                for q in range(NQ):
+                    mbuf[c, b, sp, q] = 0.0
+                for st in range(n_st):
+                    rbuf[c, b, st, sp] = 0.0
+        for b in range(nb_):
+            t = (k0 + b) * dt
+            any_lag = False
+            for st in range(n_st):
+                if lag0[st] >= 0 and lag0[st] + b < n_lag:
+                    any_lag = True
+            # single species: the sums in registers (most scenes); several: through the chunk's buffer
+            s_n = 0.0
+            s_y = 0.0
+            s_y2 = 0.0
+            s_x2 = 0.0
+            s_ux = 0.0
+            s_uz = 0.0
+            s_u2 = 0.0
+            s_uy = 0.0
+            s_uy2 = 0.0
+            s_dx = 0.0
+            s_dz = 0.0
+            s_dy = 0.0
+            s_dy2 = 0.0
+            for i in range(lo, hi):
+                if own_events and min(F[i, T_EDDY], F[i, T_REFRESH]) < t:
+                    if not own_events_before(F, I, key, i, t, P):
+                        bad[c] = i
+                        return
+                s_i = t - F[i, T0]
+                ti = F[i, TAU]
+                if ballistic:
+                    wa, wb, wc, wd = path_weights(s_i, ti, ballistic)
+                else:
+                    if decay[i, D_T0] == F[i, T0] and decay[i, D_TAU] == ti:
+                        e = decay[i, D_DECAY] * decay[i, D_STEP]
+                    else:
+                        e = math.exp(-s_i / ti)
+                        decay[i, D_STEP] = math.exp(-dt / ti)
+                        decay[i, D_T0] = F[i, T0]
+                        decay[i, D_TAU] = ti
+                    decay[i, D_DECAY] = e
+                    wa, wb, wc, wd = weights_from_decay(s_i, ti, 1.0 - e)
+                x = F[i, X0] + wa * F[i, A] + wb * F[i, V0]
+                y = F[i, X0 + 1] + wa * F[i, A + 1] + wb * F[i, V0 + 1]
+                z = F[i, X0 + 2] + wa * F[i, A + 2] + wb * F[i, V0 + 2]
+                vx = wc * F[i, A] + wd * F[i, V0]
+                vy = wc * F[i, A + 1] + wd * F[i, V0 + 1]
+                vz = wc * F[i, A + 2] + wd * F[i, V0 + 2]
+                dx = x - F[i, X_RELEASE]
+                dy = y - F[i, X_RELEASE + 1]
+                dz = z - F[i, X_RELEASE + 2]
+                ya = y + oy     # the height (positions are held relative to the release: P_ORIGIN_Y)
+                vbuf[b, i, 0] = vx
+                vbuf[b, i, 1] = vz
+                if n_species == 1:
+                    sp = 0
+                    s_n += 1.0
+                    s_y += ya
+                    s_y2 += ya * ya
+                    s_x2 += dx * dx + dz * dz
+                    s_ux += vx
+                    s_uz += vz
+                    s_u2 += vx * vx + vz * vz
+                    s_uy += vy
+                    s_uy2 += vy * vy
+                    s_dx += dx
+                    s_dz += dz
+                    s_dy += dy
+                    s_dy2 += dy * dy
+                else:
+                    sp = I[i, SPECIES]
+                    mbuf[c, b, sp, Q_N] += 1.0
+                    mbuf[c, b, sp, Q_Y] += ya
+                    mbuf[c, b, sp, Q_Y2] += ya * ya
+                    mbuf[c, b, sp, Q_X2] += dx * dx + dz * dz
+                    mbuf[c, b, sp, Q_UX] += vx
+                    mbuf[c, b, sp, Q_UZ] += vz
+                    mbuf[c, b, sp, Q_U2] += vx * vx + vz * vz
+                    mbuf[c, b, sp, Q_UY] += vy
+                    mbuf[c, b, sp, Q_UY2] += vy * vy
+                    mbuf[c, b, sp, Q_DX] += dx
+                    mbuf[c, b, sp, Q_DZ] += dz
+                    mbuf[c, b, sp, Q_DY] += dy
+                    mbuf[c, b, sp, Q_DY2] += dy * dy
+                if any_lag:
+                    for st in range(n_st):
+                        if lag0[st] >= 0 and lag0[st] + b < n_lag:
+                            rbuf[c, b, st, sp] += vx * uref[st, i, 0] + vz * uref[st, i, 1]
+            if n_species == 1:
+                mbuf[c, b, 0, Q_N] = s_n
+                mbuf[c, b, 0, Q_Y] = s_y
+                mbuf[c, b, 0, Q_Y2] = s_y2
+                mbuf[c, b, 0, Q_X2] = s_x2
+                mbuf[c, b, 0, Q_UX] = s_ux
+                mbuf[c, b, 0, Q_UZ] = s_uz
+                mbuf[c, b, 0, Q_U2] = s_u2
+                mbuf[c, b, 0, Q_UY] = s_uy
+                mbuf[c, b, 0, Q_UY2] = s_uy2
+                mbuf[c, b, 0, Q_DX] = s_dx
+                mbuf[c, b, 0, Q_DZ] = s_dz
+                mbuf[c, b, 0, Q_DY] = s_dy
+                mbuf[c, b, 0, Q_DY2] = s_dy2
 
 
 @nb.njit(cache=True, _nrt=False)
-def start_batch(obs, buf, k0):
+def start_batch(station_k, lag0, k0):
     """Before :func:`sample_chunks`: the lag of the batch's first sample for each station started before it."""
-    for st in range(obs.station_k.shape[0]):
-        buf.lag0[st] = k0 - obs.station_k[st] if obs.station_k[st] >= 0 else -1
+    for st in range(station_k.shape[0]):
+        lag0[st] = k0 - station_k[st] if station_k[st] >= 0 else -1
 
 
 @nb.njit(cache=True, _nrt=False)
-def finish_batch(state, obs, buf, k0, nb_, dt):
+def finish_batch(I, times, moments, station_y, station_k, uref, r11, vbuf, mbuf, rbuf, bad, lag0, k0, nb_, dt):
     """After every chunk of the batch: the chunks' sums in chunk order (the same statistics on any number of threads),
-    then stations reached inside the batch. Returns a particle whose turbulence became undefined, or -1."""
-    n_species = obs.moments.shape[1]
-    n_st = obs.station_k.shape[0]
-    n_lag = obs.r11.shape[1]
+    then the stations that the puff's mean height (all species) reaches inside the batch: every particle's lateral
+    velocity there is kept as u(t_s) and the batch's lags are added from it. Returns a particle whose turbulence
+    became undefined, or -1."""
+    n = I.shape[0]
+    n_species = moments.shape[1]
+    n_st = station_k.shape[0]
+    n_lag = r11.shape[1]
     for c in range(NCHUNK):
-        if buf.bad[c] >= 0:
-            return buf.bad[c]
+        if bad[c] >= 0:
+            return bad[c]
     for b in range(nb_):
         k = k0 + b
-        obs.times[k] = k * dt
+        times[k] = k * dt
         for sp in range(n_species):
             for q in range(NQ):
                 acc = 0.0
                 for c in range(NCHUNK):
-                    acc += buf.mbuf[c, b, sp, q]
-                obs.moments[k, sp, q] = acc
+                    acc += mbuf[c, b, sp, q]
+                moments[k, sp, q] = acc
         for st in range(n_st):
-            lag = buf.lag0[st] + b
-            if buf.lag0[st] >= 0 and lag < n_lag:
+            lag = lag0[st] + b
+            if lag0[st] >= 0 and lag < n_lag:
                 for sp in range(n_species):
                     acc = 0.0
                     for c in range(NCHUNK):
-                        acc += buf.rbuf[c, b, st, sp]
-                    obs.r11[st, lag, sp] = acc
-        _start_stations(state, obs, buf, k0, nb_, b)
+                        acc += rbuf[c, b, st, sp]
+                    r11[st, lag, sp] = acc
+        total = 0.0
+        height = 0.0
+        for sp in range(n_species):
+            total += moments[k, sp, Q_N]
+            height += moments[k, sp, Q_Y]
+        mean_height = height / total
+        for st in range(n_st):
+            if station_k[st] >= 0 or mean_height < station_y[st]:
+                continue
+            station_k[st] = k
+            for i in range(n):
+                uref[st, i, 0] = vbuf[b, i, 0]
+                uref[st, i, 1] = vbuf[b, i, 1]
+            for b2 in range(b, min(nb_, b + n_lag)):
+                for sp in range(n_species):
+                    r11[st, b2 - b, sp] = 0.0
+                for i in range(n):
+                    r11[st, b2 - b, I[i, SPECIES]] += vbuf[b2, i, 0] * uref[st, i, 0] + vbuf[b2, i, 1] * uref[st, i, 1]
     return -1
 
 
-@nb.njit(cache=True, _nrt=False)
-def _start_stations(state, obs, buf, k0, nb_, b):
-    """Stations whose height the puff's mean (all species) reaches at sample k0 + b: keep every particle's lateral
-    velocity there as u(t_s) and add the batch's lags from it."""
-    n = state.t0.shape[0]
-    n_species = obs.moments.shape[1]
-    n_st = obs.station_k.shape[0]
-    n_lag = obs.r11.shape[1]
-    k = k0 + b
-    total = 0.0
-    height = 0.0
-    for sp in range(n_species):
-        total += obs.moments[k, sp, Q_N]
-        height += obs.moments[k, sp, Q_Y]
-    mean_height = height / total
-    for st in range(n_st):
-        if obs.station_k[st] >= 0 or mean_height < obs.station_y[st]:
-            continue
-        obs.station_k[st] = k
-        for i in range(n):
-            obs.uref[st, i, 0] = buf.vbuf[b, i, 0]
-            obs.uref[st, i, 1] = buf.vbuf[b, i, 1]
-        for b2 in range(b, min(nb_, b + n_lag)):
-            for sp in range(n_species):
-                obs.r11[st, b2 - b, sp] = 0.0
-            for i in range(n):
-                obs.r11[st, b2 - b, state.species[i]] += (buf.vbuf[b2, i, 0] * obs.uref[st, i, 0]
-                                                          + buf.vbuf[b2, i, 1] * obs.uref[st, i, 1])
+def sample_args(state, P, obs, buf):
+    """The arguments of :func:`sample_chunks` after (c_lo, c_hi) and before (k0, nb, dt, own_events)."""
+    return (state.F, state.I, state.key, P, obs.uref, buf.vbuf, buf.mbuf, buf.rbuf, buf.bad, buf.lag0, buf.decay,
+            obs.r11.shape[1])
+
+
+def finish_args(state, obs, buf):
+    """The arguments of :func:`finish_batch` before (k0, nb, dt)."""
+    return (state.I, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref, obs.r11, buf.vbuf, buf.mbuf,
+            buf.rbuf, buf.bad, buf.lag0)
 
 
 @nb.njit(cache=True)
-def evaluate_all(state, phys, t):
+def evaluate_all(F, P, t):
     """Positions and velocities (N, 3) of every particle at time ``t`` (for snapshots)."""
-    n = state.t0.shape[0]
+    n = F.shape[0]
     x = np.empty((n, 3))
     v = np.empty((n, 3))
+    ballistic = P[P_BALLISTIC] != 0.0
     for i in range(n):
-        wa, wb, wc, wd = path_weights(t - state.t0[i], state.tau[i], phys.ballistic)
+        wa, wb, wc, wd = path_weights(t - F[i, T0], F[i, TAU], ballistic)
         for c in range(3):
-            a = state.a[i, c]
-            v0 = state.v0[i, c]
-            x[i, c] = state.x0[i, c] + wa * a + wb * v0
+            a = F[i, A + c]
+            v0 = F[i, V0 + c]
+            x[i, c] = F[i, X0 + c] + wa * a + wb * v0
             v[i, c] = wc * a + wd * v0
     return x, v

@@ -25,6 +25,7 @@ import numpy as np
 
 from .events import start_particles
 from .independent import run_independent
+from .layout import COLLISIONS, DIAMETER, EDDIES, OMEGA, SPECIES, STAMP, UF, X0
 from .params import Params
 from .sampling import Observations, evaluate_all, sample_buffers
 from .state import new_state, physics_from
@@ -86,7 +87,7 @@ class Simulation:
         self._phys = physics_from(params, origin_y=self._origin[1])
         self._time = 0.0
         self._k_next = 0
-        n = len(state.t0)
+        n = state.F.shape[0]
         n_st = len(params.stations)
         n_lag = int(math.floor(params.lag_window / params.sample_interval + 1e-9)) + 1
         self._obs = Observations(
@@ -97,7 +98,7 @@ class Simulation:
         )
         self._buffers = sample_buffers(n, n_species, n_st)
         self._collider = None
-        bad = start_particles(state, self._phys)
+        bad = start_particles(state.F, state.I, state.key, self._phys)
         if bad >= 0:
             raise ValueError(self._undefined_turbulence(bad))
         if params.collisions:
@@ -152,7 +153,7 @@ class Simulation:
 
     @property
     def n_particles(self) -> int:
-        return len(self._state.t0)
+        return self._state.F.shape[0]
 
     @property
     def counters(self) -> dict:
@@ -160,7 +161,8 @@ class Simulation:
         "own_events" (eddy changes after t = 0 plus drag refreshes); with collisions on, also the collision engine's
         diagnostics (predictions, candidate pairs, blocks, reserve re-searches, undecided searches, pressed-pair
         separations)."""
-        out = {"eddies": int(self._state.eddy_count.sum()), "collisions": 0, "own_events": int(self._state.stamp.sum())}
+        I = self._state.I
+        out = {"eddies": int(I[:, EDDIES].sum()), "collisions": 0, "own_events": int(I[:, STAMP].sum())}
         if self._collider is not None:
             out.update(self._collider.counter_dict())
         return out
@@ -203,7 +205,7 @@ class Simulation:
         )
 
     def _undefined_turbulence(self, i):
-        y = self._state.x0[i, 1] + self._origin[1]
+        y = self._state.F[i, X0 + 1] + self._origin[1]
         return (f"particle {i} is at y = {y:.6g} m (y/M = {y / self.params.grid_mesh:.4g}), at or below the decay "
                 f"law's virtual origin y/M = {self.params.decay_origin:.4g}: the turbulence is undefined there. "
                 f"Release the particles above it or use turbulence_model='homogeneous'.")
@@ -211,11 +213,12 @@ class Simulation:
     # ------------------------------------------------------------------ observing
     def snapshot(self) -> Snapshot:
         """Read-only copies of the particles at the current time (positions unwrapped)."""
-        x, v = evaluate_all(self._state, self._phys, self._time)
+        F, I = self._state.F, self._state.I
+        x, v = evaluate_all(F, self._phys, self._time)
         x += self._origin
-        s = self._state
-        return Snapshot(self._time, _readonly(x), _readonly(v), _readonly(s.omega), _readonly(s.collision_count),
-                        _readonly(s.uf), _readonly(s.diameter), _readonly(s.species))
+        return Snapshot(self._time, _readonly(x), _readonly(v), _readonly(F[:, OMEGA:OMEGA + 3]),
+                        _readonly(I[:, COLLISIONS]), _readonly(F[:, UF:UF + 3]), _readonly(F[:, DIAMETER]),
+                        _readonly(I[:, SPECIES]))
 
     def statistics(self) -> Statistics:
         """The streaming statistics so far (read-only copies)."""
