@@ -39,8 +39,8 @@ from .events import own_event
 from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CLOSED_FORM, P_CONTACT_DURATION, P_DRAG_MODE, P_NU,
                      P_PERIODS, P_RECORD, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
 from .motion import move_to, path_weights, set_drag
-from .neighbours import build_grid, extended, minimum_image, new_grid, scan_far_into, sweep
-from .sampling import finish_batch, sample_chunks, start_batch
+from .neighbours import build_grid, cell_index, extended, minimum_image, new_grid, scan_far_into, scan_linked, sweep
+from .sampling import finish_args, finish_batch, sample_args, sample_chunks, start_batch
 from .stats import NCHUNK
 
 # particles whose ball exceeds FAST_RESERVE x the mean are "fast": the grid's cells are sized for the others, and
@@ -73,9 +73,10 @@ class Workspace(NamedTuple):
     reserve: np.ndarray      # (N,) m, ball radii
     extent: np.ndarray       # (N,) m, ball radius plus particle radius
     fast: np.ndarray         # (N,) int64, the fast particles (first n_fast entries)
-    grown: np.ndarray        # (N,) int64, particles whose ball grew beyond the grid's size during the block
-    kind: np.ndarray         # (N,) int64, 0: the grid's size, 1: fast (from the start), 2: grown
+    version: np.ndarray      # (N,) int64, how often the particle's ball was replaced in this block (0: its first)
     ids: np.ndarray          # (N,) int64, 0 .. N-1 (the main grid's points are the particles)
+    mv_head: np.ndarray      # (8N + 64,) int64, replaced balls by cell of the main grid (linked lists, -1 ends)
+    mv_used: np.ndarray      # (8N + 64,) int64, the cells of mv_head in use (reset at the next block)
     nb_start: np.ndarray     # (N + 1,) int64, candidate partners (CSR)
     nb_fill: np.ndarray      # (N,) int64, scratch
     ov_head: np.ndarray      # (N,) int64, partners found during the block (linked lists)
@@ -86,7 +87,8 @@ class Workspace(NamedTuple):
 
 def new_workspace(n) -> Workspace:
     return Workspace(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n), np.zeros(n),
-                     np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), np.arange(n, dtype=np.int64),
+                     np.zeros(n, np.int64), np.zeros(n, np.int64), np.arange(n, dtype=np.int64),
+                     np.full(8 * n + 64, -1, np.int64), np.zeros(8 * n + 64, np.int64),
                      np.zeros(n + 1, np.int64), np.zeros(n, np.int64),
                      np.full(n, -1, np.int64), np.zeros(n, np.int64), new_grid(n), new_grid(n))
 
@@ -98,16 +100,22 @@ class Block(NamedTuple):
     nb_list: np.ndarray      # candidate partners (CSR data, see Workspace.nb_start)
     ov_next: np.ndarray      # partners found during the block (linked lists, see Workspace.ov_head)
     ov_val: np.ndarray
+    mv_next: np.ndarray      # replaced balls: next slot in the cell's list
+    mv_item: np.ndarray      # replaced balls: the particle
+    mv_ver: np.ndarray       # replaced balls: the particle's version when it was entered
+    big: np.ndarray          # replaced balls too large for the grid's cells: slot list (item, version) pairs
     ht: np.ndarray           # event queue: times
     hd: np.ndarray           # event queue: kind, a, b, stamp a, stamp b
     scal: np.ndarray         # t0, t1, d_max, r_cell, frame velocity W (3), largest reserve so far, largest fast one
-    ints: np.ndarray         # queue size, overflow size, grown count, fast count
+    ints: np.ndarray         # queue size, overflow size, replaced-ball slots, fast count, cells of mv_head in use,
+                             # large replaced balls
 
 
 def new_block() -> Block:
     return Block(np.zeros(1024, np.int64), np.zeros(1024, np.int64), np.zeros(1024, np.int64),
+                 np.zeros(256, np.int64), np.zeros(256, np.int64), np.zeros(256, np.int64), np.zeros(256, np.int64),
                  np.zeros(256, np.int64), np.zeros(256, np.int64), np.zeros(1024), np.zeros((1024, 5), np.int64),
-                 np.zeros(9), np.zeros(4, np.int64))
+                 np.zeros(9), np.zeros(6, np.int64))
 
 
 # ---------------------------------------------------------------------------- path bounds
@@ -123,6 +131,19 @@ def _lag_factor(span, tau):
 
 
 @nb.njit(cache=True, _nrt=False)
+def _path_lag(F, i, h, ballistic):
+    """Upper bound of |x_i(t + u) - x_i(t) - v_i(t) u| for 0 <= u <= h, particle i re-based at t (the curvature of its
+    path: ballistic |acc| h²/2; relaxation |a - v| (h - tau (1 - e^(-h/tau))))."""
+    curv2 = 0.0
+    for c in range(3):
+        ac = F[i, A + c]
+        curv2 += ac * ac if ballistic else (ac - F[i, V0 + c]) ** 2
+    if ballistic:
+        return 0.5 * math.sqrt(curv2) * h * h
+    return math.sqrt(curv2) * _lag_factor(h, F[i, TAU])
+
+
+@nb.njit(cache=True, _nrt=False)
 def _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
     """The radius that particle i's ball (centre cen[i] at t0, moving with W) needs to hold its current path
     (re-based at t) until t1: with D = x(t) - c(t) and V = v(t) - W, the path is x(t) + V u + curvature, so its
@@ -132,21 +153,13 @@ def _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
     dt0 = t - t0
     d2 = 0.0
     e2 = 0.0
-    curv2 = 0.0
     for c in range(3):
         w = w0 if c == 0 else (w1 if c == 1 else w2)
         d = F[i, X0 + c] - cen[i, c] - w * dt0      # x0 is at time t (re-based)
-        v = F[i, V0 + c] - w
-        e = d + v * h
+        e = d + (F[i, V0 + c] - w) * h
         d2 += d * d
         e2 += e * e
-        ac = F[i, A + c]
-        curv2 += ac * ac if ballistic else (ac - F[i, V0 + c]) ** 2
-    if ballistic:
-        lag = 0.5 * math.sqrt(curv2) * h * h
-    else:
-        lag = math.sqrt(curv2) * _lag_factor(h, F[i, TAU])
-    return math.sqrt(max(d2, e2)) + lag
+    return math.sqrt(max(d2, e2)) + _path_lag(F, i, h, ballistic)
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -339,16 +352,14 @@ def build_block(F, I, P, ws, blk, t0, t1, counters):
     # fast particles: slow partners further than one cell away from the main grid, fast partners from their own grid
     n_fast = 0
     for i in range(n):
+        ws.version[i] = 0
         if ws.reserve[i] > r_cell:
             ws.fast[n_fast] = i
             n_fast += 1
-            ws.kind[i] = 1
-        else:
-            ws.kind[i] = 0
     for f in range(n_fast):
         i = ws.fast[f]
         pi, pj, n_pairs = scan_far_into(diameter, ws.cen, ws.reserve, r_cell, periods, g.ncell, g.inv, g.lo,
-                                        g.cell_xyz, g.cell_start, g.cell_items, ws.ids, i,
+                                        g.cell_xyz, g.cell_start, g.cell_items, ws.ids, ws.version, i,
                                         d_max + ws.reserve[i] + r_cell, np.bool_(True), pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest ball); pairs in adjacent cells of the main
     # grid were found by the stencil pass already
@@ -440,11 +451,17 @@ def build_block(F, I, P, ws, blk, t0, t1, counters):
     scal[7] = r_max
     scal[8] = r_fast
     ints = blk.ints
+    # the replaced balls of the last block leave the cells they were entered in
+    for q in range(ints[4]):
+        ws.mv_head[ws.mv_used[q]] = -1
     ints[0] = hn
     ints[1] = 0
     ints[2] = 0
     ints[3] = n_fast
-    return True, Block(pi, pj, nb_list, blk.ov_next, blk.ov_val, ht, hd, scal, ints)
+    ints[4] = 0
+    ints[5] = 0
+    return True, Block(pi, pj, nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big, ht,
+                       hd, scal, ints)
 
 
 @nb.njit(cache=True)
@@ -462,7 +479,7 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     drag_mode = int(P[P_DRAG_MODE])
     nu = P[P_NU]
     diameter = F[:, DIAMETER]
-    pi, pj, nb_list, ov_next, ov_val, ht, hd, scal, ints = blk
+    pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, scal, ints = blk
     g = ws.grid
     nb_start = ws.nb_start
     ov_head = ws.ov_head
@@ -479,11 +496,20 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     r_fast = scal[8]
     hn = ints[0]
     ov_n = ints[1]
-    n_grown = ints[2]
+    n_slots = ints[2]
     n_fast = ints[3]
+    n_used = ints[4]
+    n_big = ints[5]
+    e_cell = r_cell + 0.5 * d_max     # the largest ball extent the grid's cells are sized for
     status = 0
     touched = np.empty(2, np.int64)
     t_limit = min(t_end, t1)
+    # the statistics pass on this thread (between events, the other threads would wait longer than the pass takes)
+    c_lo = np.int64(0)
+    c_hi = np.int64(NCHUNK)
+    one = np.int64(1)
+    no_own_events = np.bool_(False)
+    n_lag = obs.r11.shape[1]
     while True:
         t_stop = t_limit
         if k < k_stop:
@@ -491,7 +517,12 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
         if not (hn > 0 and ht[0] < t_stop):
             # every event before t_stop is processed: take the sample there, or stop
             if k < k_stop and k * dt <= t_stop + 1e-12 * abs(t_stop):
-                take_samples(F, I, key, P, obs, sbuf, counters, k, k + 1, dt)
+                start_batch(obs.station_k, sbuf.lag0, k)
+                sample_chunks(c_lo, c_hi, F, I, key, P, obs.uref, sbuf.vbuf, sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0,
+                              sbuf.decay, n_lag, k, one, dt, no_own_events)
+                finish_batch(I, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref, obs.r11, sbuf.vbuf,
+                             sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0, k, one, dt)
+                obs.collisions[k] = counters[C_COLLISIONS]
                 k += 1
                 continue
             break
@@ -556,21 +587,58 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
             need = _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic)
             if need > reserve[i]:
                 counters[C_REQUERIES] += 1
-                reserve[i] = 1.5 * need
-                # partners whose balls are still of the grid's size, from the grid; fast ones from their own grid;
-                # those grown beyond the grid's size during the block, from their list
+                # a new ball for the rest of the block, around the middle of the straight part of the new path (as
+                # at the block's start); the old one no longer holds the particle and leaves every grid
+                h = t1 - t
+                dt0 = t - t0
+                v2 = 0.0
+                for c in range(3):
+                    w = w0 if c == 0 else (w1 if c == 1 else w2)
+                    vc = F[i, V0 + c] - w
+                    cen[i, c] = F[i, X0 + c] - w * dt0 + 0.5 * h * vc
+                    v2 += vc * vc
+                reserve[i] = 1.02 * (0.5 * h * math.sqrt(v2) + _path_lag(F, i, h, ballistic)) + 1e-12 * F[i, DIAMETER]
+                ws.extent[i] = reserve[i] + 0.5 * F[i, DIAMETER]
+                ws.version[i] += 1
+                if ws.extent[i] <= e_cell:
+                    # in the cells of the main grid, as a linked list entry
+                    if n_slots == mv_next.shape[0]:
+                        mv_next = extended(mv_next, n_slots, 2 * n_slots + 256)
+                        mv_item = extended(mv_item, n_slots, 2 * n_slots + 256)
+                        mv_ver = extended(mv_ver, n_slots, 2 * n_slots + 256)
+                    cell = cell_index(cen[i, 0], cen[i, 1], cen[i, 2], g.ncell, g.inv, g.lo, periods)
+                    if ws.mv_head[cell] < 0:
+                        ws.mv_used[n_used] = cell
+                        n_used += 1
+                    mv_next[n_slots] = ws.mv_head[cell]
+                    mv_item[n_slots] = i
+                    mv_ver[n_slots] = ws.version[i]
+                    ws.mv_head[cell] = n_slots
+                    n_slots += 1
+                else:
+                    # too large for the cells: a short list that every search checks
+                    if 2 * n_big + 2 > big.shape[0]:
+                        big = extended(big, 2 * n_big, 4 * n_big + 256)
+                    big[2 * n_big] = i
+                    big[2 * n_big + 1] = ws.version[i]
+                    n_big += 1
+                # partners: unchanged balls of the grid's size (main grid), unchanged fast ones (their own grid),
+                # replaced ones (their lists); at most N - 1 in all, and pi, pj hold N
+                reach = d_max + reserve[i] + r_cell
                 m = np.int64(0)
                 pi, pj, m = scan_far_into(diameter, cen, reserve, r_cell, periods, g.ncell, g.inv, g.lo,
-                                          g.cell_xyz, g.cell_start, g.cell_items, ws.ids, i,
-                                          d_max + reserve[i] + r_cell, np.bool_(False), pi, pj, m)
+                                          g.cell_xyz, g.cell_start, g.cell_items, ws.ids, ws.version, i, reach,
+                                          np.bool_(False), pi, pj, m)
                 if n_fast > 0:
                     fg = ws.fast_grid
                     pi, pj, m = scan_far_into(diameter, cen, reserve, math.inf, periods, fg.ncell, fg.inv,
-                                              fg.lo, fg.cell_xyz, fg.cell_start, fg.cell_items, ws.fast, i,
-                                              d_max + reserve[i] + r_fast, np.bool_(False), pi, pj, m)
-                for q2 in range(n_grown):
-                    j = ws.grown[q2]
-                    if j == i:
+                                              fg.lo, fg.cell_xyz, fg.cell_start, fg.cell_items, ws.fast, ws.version,
+                                              i, d_max + reserve[i] + r_fast, np.bool_(False), pi, pj, m)
+                m = scan_linked(diameter, cen, reserve, periods, g.ncell, g.inv, g.lo, ws.mv_head, mv_next, mv_item,
+                                mv_ver, ws.version, i, reach, pi, pj, m)
+                for q2 in range(n_big):
+                    j = big[2 * q2]
+                    if j == i or big[2 * q2 + 1] != ws.version[j]:
                         continue
                     cut = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER]) + reserve[i] + reserve[j]
                     d2 = 0.0
@@ -578,17 +646,9 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
                         d = minimum_image(cen[j, c] - cen[i, c], periods[c])
                         d2 += d * d
                     if d2 <= cut * cut:
-                        if m == pi.shape[0]:
-                            pi, pj = _grow_pairs(pi, pj, m)
                         pi[m] = i
                         pj[m] = j
                         m += 1
-                if ws.kind[i] == 0 and reserve[i] > r_cell:
-                    ws.kind[i] = 2
-                    ws.grown[n_grown] = i      # once: its ball only grows from here
-                    n_grown += 1
-                elif ws.kind[i] == 1 and reserve[i] > r_fast:
-                    r_fast = reserve[i]        # a fast particle: its own grid's search reach grows
                 for q2 in range(m):
                     j = pj[q2]
                     if not _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
@@ -624,23 +684,11 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     scal[8] = r_fast
     ints[0] = hn
     ints[1] = ov_n
-    ints[2] = n_grown
-    blk = Block(pi, pj, nb_list, ov_next, ov_val, ht, hd, scal, ints)
+    ints[2] = n_slots
+    ints[4] = n_used
+    ints[5] = n_big
+    blk = Block(pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, scal, ints)
     return blk, log_t, log_i, log_j, n_log, k, t_limit, status
-
-
-@nb.njit(cache=True, _nrt=False)
-def take_samples(F, I, key, P, obs, sbuf, counters, k0, k1, dt):
-    """Samples k0 .. k1 - 1 of particles whose events before each are all processed (one at a time: the caller
-    processes the events between them)."""
-    n_lag = obs.r11.shape[1]
-    for k in range(k0, k1):
-        start_batch(obs.station_k, sbuf.lag0, k)
-        sample_chunks(np.int64(0), np.int64(NCHUNK), F, I, key, P, obs.uref, sbuf.vbuf, sbuf.mbuf, sbuf.rbuf,
-                      sbuf.bad, sbuf.lag0, sbuf.decay, n_lag, k, np.int64(1), dt, np.bool_(False))
-        finish_batch(I, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref, obs.r11, sbuf.vbuf,
-                     sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0, k, np.int64(1), dt)
-        obs.collisions[k] = counters[C_COLLISIONS]
 
 
 # block length control: lengthen while the blocks find few candidate pairs per particle, shorten when many
@@ -689,7 +737,11 @@ class Collider:
                 k_due = k
                 while k_due < k_stop and k_due * dt <= t + 1e-12 * abs(t):
                     k_due += 1
-                take_samples(state.F, state.I, state.key, phys, obs, sbuf, self.counters, k, k_due, dt)
+                for kk in range(k, k_due):
+                    start_batch(obs.station_k, sbuf.lag0, kk)
+                    sample_chunks(0, NCHUNK, *sample_args(state, phys, obs, sbuf), kk, 1, dt, False)
+                    finish_batch(*finish_args(state, obs, sbuf), kk, 1, dt)
+                    obs.collisions[kk] = self.counters[C_COLLISIONS]
                 k = k_due
             if not t < t_end:
                 return k, -1

@@ -181,27 +181,68 @@ def _slab_gap(u, k, inv, all_cells):
     return max(k - u, u - (k + 1), 0.0) / inv
 
 
-@nb.njit(cache=True)
-def _cells_near(cell_xyz, ncell, periods, i, j):
-    """Whether particles i and j sit in the same or adjacent cells (those pairs the stencil pass checks)."""
+@nb.njit(cache=True, _nrt=False)
+def cell_index(x, y, z, ncell, inv, lo, periods):
+    """The linear index of the grid cell that holds point (x, y, z) (wrapped into the periodic box; clipped to the
+    grid along open axes)."""
+    k = 0
     for c in range(3):
-        dd = abs(cell_xyz[i, c] - cell_xyz[j, c])
+        v = x if c == 0 else (y if c == 1 else z)
         if periods[c] > 0.0:
-            dd = min(dd, ncell[c] - dd)
-        if dd > 1:
-            return False
-    return True
+            v -= periods[c] * math.floor(v / periods[c])
+            kc = int(v * inv[c])
+        else:
+            kc = int((v - lo[c]) * inv[c])
+        kc = min(max(kc, 0), ncell[c] - 1)
+        k = k * ncell[c] + kc
+    return k
 
 
 @nb.njit(cache=True, _nrt=False)
-def scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, i, reach,
-              skip_near, pi, pj, n_pairs):
+def scan_linked(diameter, p, reserve, periods, ncell, inv, lo, head, nxt, item, ver, version, i, reach, pi, pj,
+                n_pairs):
+    """scan_far over a grid of linked lists (the same cells as a Grid; head[cell] -> slot, nxt[slot] -> slot, -1 ends
+    a list; slot -> item[slot] at version ver[slot], valid while version[item] is still ver): candidates of particle i
+    among the valid entries of the cells that the ball of radius ``reach`` around it touches. Returns the new count
+    (above the room: only those that fitted were written)."""
+    n0 = ncell[0]
+    n1 = ncell[1]
+    n2 = ncell[2]
+    ux, x_lo, x_hi, x_all = _axis_range(p[i, 0], lo[0], inv[0], n0, periods[0], reach)
+    uy, y_lo, y_hi, y_all = _axis_range(p[i, 1], lo[1], inv[1], n1, periods[1], reach)
+    uz, z_lo, z_hi, z_all = _axis_range(p[i, 2], lo[2], inv[2], n2, periods[2], reach)
+    for kx in range(x_lo, x_hi + 1):
+        cx = kx % n0 if periods[0] > 0.0 else kx
+        for ky in range(y_lo, y_hi + 1):
+            cy = ky % n1 if periods[1] > 0.0 else ky
+            for kz in range(z_lo, z_hi + 1):
+                cz = kz % n2 if periods[2] > 0.0 else kz
+                q = head[(cx * n1 + cy) * n2 + cz]
+                while q >= 0:
+                    j = item[q]
+                    if j != i and ver[q] == version[j]:
+                        dx = minimum_image(p[j, 0] - p[i, 0], periods[0])
+                        dy = minimum_image(p[j, 1] - p[i, 1], periods[1])
+                        dz = minimum_image(p[j, 2] - p[i, 2], periods[2])
+                        cut = 0.5 * (diameter[i] + diameter[j]) + reserve[i] + reserve[j]
+                        if dx * dx + dy * dy + dz * dz <= cut * cut:
+                            if n_pairs < pi.shape[0]:
+                                pi[n_pairs] = i
+                                pj[n_pairs] = j
+                            n_pairs += 1
+                    q = nxt[q]
+    return n_pairs
+
+
+@nb.njit(cache=True, _nrt=False)
+def scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, moved, i,
+              reach, skip_near, pi, pj, n_pairs):
     """Candidates of particle i among the particles of the cells that the ball of radius ``reach`` around it touches,
     appended to pi/pj from n_pairs. Returns the new count; where it exceeds the room, only those that fitted were
     written (see scan_far_into). Allocates nothing (called per particle: no reference counting, see _nrt).
 
     ids maps the grid's points to particles (a grid over a subset of the particles); cell_xyz[i] is read only with
-    skip_near. r_skip: partners of a larger reserve are left out (at a block's build: the fast ones, found on their own grid;
+    skip_near; particles with moved > 0 are left out (their entry in this grid no longer holds them). r_skip: partners of a larger reserve are left out (at a block's build: the fast ones, found on their own grid;
     inf: none). skip_near: leave out cells within one cell of i's (the stencil pass already checked them).
     Cells are visited x, then y, then z, each in ascending offset from i's; those of a z column as contiguous runs.
     """
@@ -275,7 +316,7 @@ def scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, ce
                     run += 1
                 for q in range(cell_start[base + cz], cell_start[base + cz + run]):
                     j = ids[cell_items[q]]
-                    if j == i or reserve[j] > r_skip:
+                    if j == i or reserve[j] > r_skip or moved[j] > 0:
                         continue
                     dx = minimum_image(p[j, 0] - xi, l0)
                     dy = minimum_image(p[j, 1] - yi, l1)
@@ -437,17 +478,17 @@ def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods
 
 
 @nb.njit(cache=True)
-def scan_far_into(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, i,
-                  reach, skip_near, pi, pj, n_pairs):
+def scan_far_into(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, moved,
+                  i, reach, skip_near, pi, pj, n_pairs):
     """scan_far with room made as needed. Returns (pi, pj, n_pairs)."""
-    m = scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, i, reach,
-                 skip_near, pi, pj, n_pairs)
+    m = scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, moved, i,
+                 reach, skip_near, pi, pj, n_pairs)
     if m > pi.shape[0]:
         size = max(2 * pi.shape[0], m + 1024)
         pi = extended(pi, n_pairs, size)
         pj = extended(pj, n_pairs, size)
         m = scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids,
-                     i, reach, skip_near, pi, pj, n_pairs)
+                     moved, i, reach, skip_near, pi, pj, n_pairs)
     return pi, pj, m
 
 

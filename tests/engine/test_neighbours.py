@@ -124,8 +124,8 @@ def test_far_scan_finds_every_partner_within_reach(seed, skip_near):
         pi = np.zeros(1, np.int64)
         pj = np.zeros(1, np.int64)
         pi, pj, m = scan_far_into(diameter, p, reserve, np.inf, (periods[0], periods[1], periods[2]), g.ncell, g.inv,
-                                  g.lo, g.cell_xyz, g.cell_start, g.cell_items, np.arange(n), i, reach, skip_near, pi,
-                                  pj, 0)
+                                  g.lo, g.cell_xyz, g.cell_start, g.cell_items, np.arange(n), np.zeros(n, np.int64), i,
+                                  reach, skip_near, pi, pj, 0)
         assert np.all(pi[:m] == i)
         got = pj[:m].tolist()
         assert len(set(got)) == m, "a partner was reported twice"
