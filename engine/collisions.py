@@ -38,14 +38,17 @@ from .contact import MAX_ITERATIONS, predict_contact, resolve, separate_pressed
 from .events import own_event
 from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CLOSED_FORM, P_CONTACT_DURATION, P_DRAG_MODE, P_NU,
                      P_PERIODS, P_RECORD, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
-from .motion import move_to, path_weights, set_drag
-from .neighbours import build_grid, cell_index, extended, minimum_image, new_grid, scan_far_into, scan_linked, sweep
+from .motion import move_to, path_weights, set_drag, weights_from_decay
+from .neighbours import (build_grid, cell_index, extended, minimum_image, new_grid, scan_far_into, scan_linked, sweep,
+                         sweep_rows)
 from .sampling import finish_args, finish_batch, sample_args, sample_chunks, start_batch
 from .stats import NCHUNK
+from .threads import run_chunks
 
 # particles whose ball exceeds FAST_RESERVE x the mean are "fast": the grid's cells are sized for the others, and
 # the fast ones find their partners further out (and among themselves, on a grid of their own)
 FAST_RESERVE = 2.0
+SWEEP_CHUNKS = 16   # fixed row chunks of the pair sweep (the same pairs in the same order on any number of threads)
 
 # counters
 (C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
@@ -77,6 +80,11 @@ class Workspace(NamedTuple):
     ids: np.ndarray          # (N,) int64, 0 .. N-1 (the main grid's points are the particles)
     mv_head: np.ndarray      # (8N + 64,) int64, replaced balls by cell of the main grid (linked lists, -1 ends)
     mv_used: np.ndarray      # (8N + 64,) int64, the cells of mv_head in use (reset at the next block)
+    sums: np.ndarray         # (NCHUNK, 6) per chunk: summed velocity (3), summed radius, largest radius, diameter
+    row_lo: np.ndarray       # (SWEEP_CHUNKS + 1,) int64, the sweep's row chunks
+    sw_off: np.ndarray       # (SWEEP_CHUNKS + 1,) int64, where each chunk writes its pairs
+    sw_cap: np.ndarray       # (SWEEP_CHUNKS,) int64, its room
+    sw_count: np.ndarray     # (SWEEP_CHUNKS,) int64, the pairs it found
     nb_start: np.ndarray     # (N + 1,) int64, candidate partners (CSR)
     nb_fill: np.ndarray      # (N,) int64, scratch
     ov_head: np.ndarray      # (N,) int64, partners found during the block (linked lists)
@@ -88,7 +96,9 @@ class Workspace(NamedTuple):
 def new_workspace(n) -> Workspace:
     return Workspace(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros(n), np.zeros(n),
                      np.zeros(n, np.int64), np.zeros(n, np.int64), np.arange(n, dtype=np.int64),
-                     np.full(8 * n + 64, -1, np.int64), np.zeros(8 * n + 64, np.int64),
+                     np.full(8 * n + 64, -1, np.int64), np.zeros(8 * n + 64, np.int64), np.zeros((NCHUNK, 6)),
+                     np.zeros(SWEEP_CHUNKS + 1, np.int64), np.zeros(SWEEP_CHUNKS + 1, np.int64),
+                     np.zeros(SWEEP_CHUNKS, np.int64), np.zeros(SWEEP_CHUNKS, np.int64),
                      np.zeros(n + 1, np.int64), np.zeros(n, np.int64),
                      np.full(n, -1, np.int64), np.zeros(n, np.int64), new_grid(n), new_grid(n))
 
@@ -104,18 +114,23 @@ class Block(NamedTuple):
     mv_item: np.ndarray      # replaced balls: the particle
     mv_ver: np.ndarray       # replaced balls: the particle's version when it was entered
     big: np.ndarray          # replaced balls too large for the grid's cells: slot list (item, version) pairs
+    sw_i: np.ndarray         # the sweep's pairs, chunk by chunk
+    sw_j: np.ndarray
+    tc: np.ndarray           # first contact time of each candidate pair
+    its: np.ndarray          # its search's iterations (EXCLUDED: ruled out without a search)
     ht: np.ndarray           # event queue: times
     hd: np.ndarray           # event queue: kind, a, b, stamp a, stamp b
     scal: np.ndarray         # t0, t1, d_max, r_cell, frame velocity W (3), largest reserve so far, largest fast one
     ints: np.ndarray         # queue size, overflow size, replaced-ball slots, fast count, cells of mv_head in use,
-                             # large replaced balls
+                             # large replaced balls, candidate pairs
 
 
 def new_block() -> Block:
     return Block(np.zeros(1024, np.int64), np.zeros(1024, np.int64), np.zeros(1024, np.int64),
                  np.zeros(256, np.int64), np.zeros(256, np.int64), np.zeros(256, np.int64), np.zeros(256, np.int64),
-                 np.zeros(256, np.int64), np.zeros(256, np.int64), np.zeros(1024), np.zeros((1024, 5), np.int64),
-                 np.zeros(9), np.zeros(6, np.int64))
+                 np.zeros(256, np.int64), np.zeros(256, np.int64), np.zeros(1024, np.int64),
+                 np.zeros(1024, np.int64), np.zeros(1024), np.zeros(1024, np.int64), np.zeros(1024),
+                 np.zeros((1024, 5), np.int64), np.zeros(9), np.zeros(7, np.int64))
 
 
 # ---------------------------------------------------------------------------- path bounds
@@ -162,59 +177,85 @@ def _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
     return math.sqrt(max(d2, e2)) + _path_lag(F, i, h, ballistic)
 
 
-@nb.njit(cache=True, _nrt=False)
-def _paths(F, ballistic, t, span, p, vel, lag):
-    """Step 1: every trajectory at the block start t into p, vel (N, 3), and its curvature bound over span into
-    lag (N,). Returns the summed velocity (3 floats)."""
+@nb.njit(cache=True, nogil=True, _nrt=False)
+def paths_and_balls(c_lo, c_hi, F, P, t, span, w0, w1, w2, p, vel, lag, cen, reserve, extent, sums):
+    """Steps 1-2 for the particles of chunks c_lo .. c_hi - 1 (NCHUNK fixed chunks): every trajectory at the block
+    start t into p, vel (N, 3) and its curvature bound over span into lag; the ball in the frame moving with
+    W = (w0, w1, w2): centre cen, radius reserve, radius plus particle radius extent. sums[c]: the chunk's summed
+    velocity (3), summed radius, largest radius, largest diameter. Releases the GIL (chunks on several threads).
+
+    Any W gives balls that hold the paths; the puff's mean velocity (the last block's) makes them small. The positions
+    here only bound (the contacts are found on the trajectories themselves), so e^(-s/tau) is taken as exp, not
+    expm1: its round-off in 1 - e^(-s/tau) is ~1e-16 absolute, far inside the balls' 2 % margin."""
     n = F.shape[0]
+    ballistic = P[P_BALLISTIC] != 0.0
+    half = 0.5 * span
+    for ch in range(c_lo, c_hi):
+        u0 = 0.0
+        u1 = 0.0
+        u2 = 0.0
+        r_sum = 0.0
+        r_max = 0.0
+        d_max = 0.0
+        for i in range(ch * n // NCHUNK, (ch + 1) * n // NCHUNK):
+            s_i = t - F[i, T0]
+            ti = F[i, TAU]
+            if ballistic:
+                wa, wb, wc, wd = path_weights(s_i, ti, ballistic)
+            else:
+                wa, wb, wc, wd = weights_from_decay(s_i, ti, 1.0 - math.exp(-s_i / ti))
+            curv2 = 0.0
+            d2 = 0.0
+            for c in range(3):
+                ac = F[i, A + c]
+                v0 = F[i, V0 + c]
+                x = F[i, X0 + c] + wa * ac + wb * v0
+                v = wc * ac + wd * v0
+                p[i, c] = x
+                vel[i, c] = v
+                curv2 += ac * ac if ballistic else (ac - v) ** 2
+                dv = v - (w0 if c == 0 else (w1 if c == 1 else w2))
+                cen[i, c] = x + dv * half
+                d2 += dv * dv
+            if ballistic:
+                lag_i = 0.5 * math.sqrt(curv2) * span * span
+            else:
+                # x - x(t) - v(t) s = (a - v(t)) (s - tau (1 - e^(-s/tau))), monotone in s
+                lag_i = math.sqrt(curv2) * _lag_factor(span, ti)
+            lag[i] = lag_i
+            # a hair wider than the bound: round-off of the centre cannot put the path outside
+            d_i = F[i, DIAMETER]
+            r = 1.02 * (math.sqrt(d2) * half + lag_i) + 1e-12 * d_i
+            reserve[i] = r
+            extent[i] = r + 0.5 * d_i
+            u0 += vel[i, 0]
+            u1 += vel[i, 1]
+            u2 += vel[i, 2]
+            r_sum += r
+            r_max = max(r_max, r)
+            d_max = max(d_max, d_i)
+        sums[ch, 0] = u0
+        sums[ch, 1] = u1
+        sums[ch, 2] = u2
+        sums[ch, 3] = r_sum
+        sums[ch, 4] = r_max
+        sums[ch, 5] = d_max
+
+
+@nb.njit(cache=True, _nrt=False)
+def mean_velocity(F, P, t):
+    """The particles' mean velocity at time t (3 floats): the frame of the first block's balls."""
+    n = F.shape[0]
+    ballistic = P[P_BALLISTIC] != 0.0
     u0 = 0.0
     u1 = 0.0
     u2 = 0.0
     for i in range(n):
-        wa, wb, wc, wd = path_weights(t - F[i, T0], F[i, TAU], ballistic)
-        curv2 = 0.0
-        for c in range(3):
-            ac = F[i, A + c]
-            v0 = F[i, V0 + c]
-            p[i, c] = F[i, X0 + c] + wa * ac + wb * v0
-            v = wc * ac + wd * v0
-            vel[i, c] = v
-            curv2 += ac * ac if ballistic else (ac - v) ** 2
-        if ballistic:
-            lag[i] = 0.5 * math.sqrt(curv2) * span * span
-        else:
-            # x - x(t) - v(t) s = (a - v(t)) (s - tau (1 - e^(-s/tau))), monotone in s
-            lag[i] = math.sqrt(curv2) * _lag_factor(span, F[i, TAU])
-        u0 += vel[i, 0]
-        u1 += vel[i, 1]
-        u2 += vel[i, 2]
-    return u0, u1, u2
-
-
-@nb.njit(cache=True, _nrt=False)
-def _balls(F, p, vel, lag, cen, reserve, extent, span, w0, w1, w2):
-    """Step 2: the ball of each particle (centre, radius, extent). Returns (sum of radii, largest radius,
-    largest diameter)."""
-    n = F.shape[0]
-    half = 0.5 * span
-    r_sum = 0.0
-    r_max = 0.0
-    d_max = 0.0
-    for i in range(n):
-        d0 = vel[i, 0] - w0
-        d1 = vel[i, 1] - w1
-        d2 = vel[i, 2] - w2
-        cen[i, 0] = p[i, 0] + d0 * half
-        cen[i, 1] = p[i, 1] + d1 * half
-        cen[i, 2] = p[i, 2] + d2 * half
-        # a hair wider than the bound: round-off of the centre cannot put the path outside
-        r = 1.02 * (math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) * half + lag[i]) + 1e-12 * F[i, DIAMETER]
-        reserve[i] = r
-        extent[i] = r + 0.5 * F[i, DIAMETER]
-        r_sum += r
-        r_max = max(r_max, r)
-        d_max = max(d_max, F[i, DIAMETER])
-    return r_sum, r_max, d_max
+        _, _, wc, wd = path_weights(t - F[i, T0], F[i, TAU], ballistic)
+        u0 += wc * F[i, A] + wd * F[i, V0]
+        u1 += wc * F[i, A + 1] + wd * F[i, V0 + 1]
+        u2 += wc * F[i, A + 2] + wd * F[i, V0 + 2]
+    return u0 / n, u1 / n, u2 / n
 
 
 # ---------------------------------------------------------------------------- the block
@@ -316,39 +357,107 @@ def _excluded(p, vel, lag, i, j, periods, span, sigma):
 
 
 @nb.njit(cache=True)
-def build_block(F, I, P, ws, blk, t0, t1, counters):
-    """Steps 1-4 of a block [t0, t1): balls, candidate pairs, first predictions and own events queued.
-
-    Returns (ok, Block); not ok: the block is too long for the periodic box (build a shorter one).
-    """
+def block_grid(F, P, ws, blk, t0, t1, w0, w1, w2, counters):
+    """After :func:`paths_and_balls`: the block's sizes from the chunks' sums, the main grid over the balls, and the
+    sweep's row chunks with room for their pairs. Returns (ok, Block); not ok: the block is too long for the
+    periodic box (build a shorter one)."""
     n = F.shape[0]
-    ballistic = P[P_BALLISTIC] != 0.0
     periods = P[P_PERIODS:P_PERIODS + 3]
-    lat = P[P_PERIODS]
-    vert = P[P_PERIODS + 1]
-    diameter = F[:, DIAMETER]
-    span = t1 - t0
-    u0, u1, u2 = _paths(F, ballistic, t0, span, ws.p, ws.vel, ws.lag)
-    w0 = u0 / n
-    w1 = u1 / n
-    w2 = u2 / n
-    r_sum, r_max, d_max = _balls(F, ws.p, ws.vel, ws.lag, ws.cen, ws.reserve, ws.extent, span, w0, w1, w2)
+    sums = ws.sums
+    r_sum = 0.0
+    r_max = 0.0
+    d_max = 0.0
+    for ch in range(NCHUNK):
+        r_sum += sums[ch, 3]
+        r_max = max(r_max, sums[ch, 4])
+        d_max = max(d_max, sums[ch, 5])
     for c in range(3):
         if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
             return False, blk
     counters[C_BLOCKS] += 1
     r_cell = min(r_max, FAST_RESERVE * r_sum / n)
-    # the grid: cells at least d_max + 2 r_cell wide; candidate pairs by the half-stencil sweep
+    # the grid: cells at least d_max + 2 r_cell wide
     g = ws.grid
     build_grid(g, ws.cen, ws.extent, d_max + 2.0 * r_cell, periods)
+    # the half-stencil sweep in chunks of (x, y) rows holding about equal numbers of particles, each into its own part
+    # of one buffer (about 6 pairs a particle; a chunk that needs more is swept again by block_pairs)
+    n2 = g.ncell[2]
+    n_rows = g.ncell[0] * g.ncell[1]
+    row_lo = ws.row_lo
+    row_lo[0] = 0
+    r = 0
+    for c in range(1, SWEEP_CHUNKS):
+        goal = (n * c) // SWEEP_CHUNKS
+        while r < n_rows and g.cell_start[r * n2] < goal:
+            r += 1
+        row_lo[c] = r
+    row_lo[SWEEP_CHUNKS] = n_rows
+    total = 0
+    for c in range(SWEEP_CHUNKS):
+        ws.sw_off[c] = total
+        cap = 6 * (g.cell_start[row_lo[c + 1] * n2] - g.cell_start[row_lo[c] * n2]) + 256
+        ws.sw_cap[c] = cap
+        total += cap
+    ws.sw_off[SWEEP_CHUNKS] = total
+    sw_i = blk.sw_i
+    sw_j = blk.sw_j
+    if sw_i.shape[0] < total:
+        sw_i = np.empty(2 * total, np.int64)
+        sw_j = np.empty(2 * total, np.int64)
+    scal = blk.scal
+    scal[0] = t0
+    scal[1] = t1
+    scal[2] = d_max
+    scal[3] = r_cell
+    scal[4] = w0
+    scal[5] = w1
+    scal[6] = w2
+    scal[7] = r_max
+    return True, Block(blk.pi, blk.pj, blk.nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver,
+                       blk.big, sw_i, sw_j, blk.tc, blk.its, blk.ht, blk.hd, blk.scal, blk.ints)
+
+
+@nb.njit(cache=True, nogil=True, _nrt=False)
+def sweep_chunks(c_lo, c_hi, sp, sr, cell_start, cell_items, ncell, per, one, periods, row_lo, off, cap, out_i,
+                 out_j, counts):
+    """The pair sweep of row chunks c_lo .. c_hi - 1 (see block_grid), each into out_i/out_j[off[c]:off[c] + cap[c]];
+    counts[c]: its pairs (above cap[c]: sweep it again with more room). Releases the GIL."""
+    for c in range(c_lo, c_hi):
+        counts[c] = sweep_rows(row_lo[c], row_lo[c + 1], sp, sr, cell_start, cell_items, ncell, per, one, periods,
+                               out_i, out_j, off[c], cap[c])
+
+
+@nb.njit(cache=True)
+def block_pairs(F, P, ws, blk, counters):
+    """After :func:`sweep_chunks`: the candidate pairs in chunk order (a chunk that ran out of room is swept again),
+    the fast particles' partners, and the candidate lists of every particle. Returns the Block."""
+    n = F.shape[0]
+    periods = P[P_PERIODS:P_PERIODS + 3]
+    diameter = F[:, DIAMETER]
+    g = ws.grid
+    d_max = blk.scal[2]
+    r_cell = blk.scal[3]
+    n_pairs = 0
+    for c in range(SWEEP_CHUNKS):
+        n_pairs += ws.sw_count[c]
     pi = blk.pi
     pj = blk.pj
-    while True:
-        n_pairs = sweep(g, pi, pj, pi.shape[0])
-        if n_pairs <= pi.shape[0]:
-            break
-        pi = np.empty(n_pairs + n + 1024, np.int64)
-        pj = np.empty(n_pairs + n + 1024, np.int64)
+    if pi.shape[0] < n_pairs + n + 1024:
+        pi = np.empty(2 * (n_pairs + n) + 1024, np.int64)
+        pj = np.empty(2 * (n_pairs + n) + 1024, np.int64)
+    m = 0
+    for c in range(SWEEP_CHUNKS):
+        count = ws.sw_count[c]
+        if count <= ws.sw_cap[c]:
+            for q in range(ws.sw_off[c], ws.sw_off[c] + count):
+                pi[m] = blk.sw_i[q]
+                pj[m] = blk.sw_j[q]
+                m += 1
+        else:
+            # a chunk denser than its room: sweep it again straight into the pair lists (which have room for it)
+            sweep_rows(ws.row_lo[c], ws.row_lo[c + 1], g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per,
+                       g.one, g.periods, pi, pj, m, count)
+            m += count
     # fast particles: slow partners further than one cell away from the main grid, fast partners from their own grid
     n_fast = 0
     for i in range(n):
@@ -418,7 +527,46 @@ def build_block(F, I, P, ws, blk, t0, t1, counters):
         ws.nb_fill[a] += 1
         nb_list[ws.nb_fill[b]] = a
         ws.nb_fill[b] += 1
-    # first predictions and own events
+    tc = blk.tc
+    its = blk.its
+    if tc.shape[0] < n_pairs:
+        tc = np.empty(2 * n_pairs + 1024)
+        its = np.empty(2 * n_pairs + 1024, np.int64)
+    blk.scal[8] = r_fast
+    blk.ints[3] = n_fast
+    blk.ints[6] = n_pairs
+    return Block(pi, pj, nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big, blk.sw_i,
+                 blk.sw_j, tc, its, blk.ht, blk.hd, blk.scal, blk.ints)
+
+
+@nb.njit(cache=True, nogil=True, _nrt=False)
+def predict_chunks(c_lo, c_hi, F, P, pi, pj, n_pairs, p, vel, lag, t0, t1, tc, its):
+    """Step 4 for the candidate pairs of chunks c_lo .. c_hi - 1 (NCHUNK fixed chunks of the pair list): the first
+    contact in [t0, t1) of each pair whose straight relative path comes within sigma plus the curvature bounds
+    (tc, its as contact_time's; its = EXCLUDED where ruled out without a search). Releases the GIL."""
+    ballistic = P[P_BALLISTIC] != 0.0
+    periods = P[P_PERIODS:P_PERIODS + 3]
+    closed_form = P[P_CLOSED_FORM] != 0.0
+    span = t1 - t0
+    for c in range(c_lo, c_hi):
+        for q in range(c * n_pairs // NCHUNK, (c + 1) * n_pairs // NCHUNK):
+            i = pi[q]
+            j = pj[q]
+            sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
+            if _excluded(p, vel, lag, i, j, periods, span, sigma):
+                tc[q] = math.inf
+                its[q] = EXCLUDED
+                continue
+            tc[q], its[q] = predict_contact(F, i, j, t0, t1, ballistic, periods[0], periods[1], closed_form)
+
+
+@nb.njit(cache=True)
+def block_queue(F, I, ws, blk, counters):
+    """After :func:`predict_chunks`: the first contacts and the particles' own events before the block's end in the
+    event queue, in pair order (the same queue on any number of threads). Returns the Block."""
+    n = F.shape[0]
+    t1 = blk.scal[1]
+    n_pairs = blk.ints[6]
     ht = blk.ht
     hd = blk.hd
     need = 2 * n_pairs + n + 1024
@@ -426,30 +574,15 @@ def build_block(F, I, P, ws, blk, t0, t1, counters):
         ht = np.empty(need)
         hd = np.empty((need, 5), np.int64)
     hn = np.int64(0)
-    closed_form = P[P_CLOSED_FORM] != 0.0
     for q in range(n_pairs):
-        i = pi[q]
-        j = pj[q]
-        sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
-        if _excluded(ws.p, ws.vel, ws.lag, i, j, periods, span, sigma):
+        if blk.its[q] == EXCLUDED:
             counters[C_EXCLUDED] += 1
-            continue
-        tc, its = predict_contact(F, i, j, t0, t1, ballistic, lat, vert, closed_form)
-        hn = _queue_contact(tc, its, i, j, t1, I, counters, ht, hd, hn)
+        else:
+            hn = _queue_contact(blk.tc[q], blk.its[q], blk.pi[q], blk.pj[q], t1, I, counters, ht, hd, hn)
     for i in range(n):
         t_own = min(F[i, T_EDDY], F[i, T_REFRESH])
         if t_own < t1:
             hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), I[i, STAMP], np.int64(0))
-    scal = blk.scal
-    scal[0] = t0
-    scal[1] = t1
-    scal[2] = d_max
-    scal[3] = r_cell
-    scal[4] = w0
-    scal[5] = w1
-    scal[6] = w2
-    scal[7] = r_max
-    scal[8] = r_fast
     ints = blk.ints
     # the replaced balls of the last block leave the cells they were entered in
     for q in range(ints[4]):
@@ -457,11 +590,10 @@ def build_block(F, I, P, ws, blk, t0, t1, counters):
     ints[0] = hn
     ints[1] = 0
     ints[2] = 0
-    ints[3] = n_fast
     ints[4] = 0
     ints[5] = 0
-    return True, Block(pi, pj, nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big, ht,
-                       hd, scal, ints)
+    return Block(blk.pi, blk.pj, blk.nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big,
+                 blk.sw_i, blk.sw_j, blk.tc, blk.its, ht, hd, blk.scal, blk.ints)
 
 
 @nb.njit(cache=True)
@@ -479,7 +611,7 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     drag_mode = int(P[P_DRAG_MODE])
     nu = P[P_NU]
     diameter = F[:, DIAMETER]
-    pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, scal, ints = blk
+    pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, sw_i, sw_j, tc, its, ht, hd, scal, ints = blk
     g = ws.grid
     nb_start = ws.nb_start
     ov_head = ws.ov_head
@@ -687,9 +819,14 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     ints[2] = n_slots
     ints[4] = n_used
     ints[5] = n_big
-    blk = Block(pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, scal, ints)
+    blk = Block(pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, sw_i, sw_j, tc, its, ht, hd, scal,
+                ints)
     return blk, log_t, log_i, log_j, n_log, k, t_limit, status
 
+
+# below these sizes the hand-off to other threads costs more than it saves (about 35 us a hand-off here)
+PARALLEL_PARTICLES = 8_000
+PARALLEL_PAIRS = 20_000
 
 # block length control: lengthen while the blocks find few candidate pairs per particle, shorten when many
 PAIRS_LOW = 0.3
@@ -706,6 +843,7 @@ class Collider:
         self.block = new_block()
         self.block_in_progress = False
         self.control = np.array([min(5e-4, sim.params.collision_block)])   # s, the next block's length
+        self.frame = None     # the velocity of the frame the next block's balls move with (m/s, 3 floats)
         self.counters = np.zeros(N_COUNTERS, np.int64)
         self.log_t = np.zeros(1024)
         self.log_i = np.zeros(1024, np.int64)
@@ -750,9 +888,7 @@ class Collider:
             span = min(float(self.control[0]), cap)
             while True:
                 pairs_before = self.counters[C_PAIRS]
-                ok, self.block = build_block(state.F, state.I, phys, self.workspace, self.block, t, t + span,
-                                             self.counters)
-                if ok:
+                if self._build(state, phys, t, span):
                     break
                 span *= 0.5   # too long for the periodic box: the balls must stay well below a period
             per_particle = (self.counters[C_PAIRS] - pairs_before) / n
@@ -763,6 +899,32 @@ class Collider:
             else:
                 self.control[0] = span
             self.block_in_progress = True
+
+    def _build(self, state, phys, t, span):
+        """Steps 1-4 of a block [t, t + span), the work split over threads where the puff is large enough to repay
+        the hand-offs (the chunks are fixed, so the block is the same either way). False: too long for the box."""
+        F, I = state.F, state.I
+        ws = self.workspace
+        n = F.shape[0]
+        if self.frame is None:
+            self.frame = mean_velocity(F, phys, t)
+        w0, w1, w2 = self.frame
+        threaded = n >= PARALLEL_PARTICLES
+        run_chunks(paths_and_balls, NCHUNK, F, phys, t, span, w0, w1, w2, ws.p, ws.vel, ws.lag, ws.cen, ws.reserve,
+                   ws.extent, ws.sums, threaded=threaded)
+        ok, blk = block_grid(F, phys, ws, self.block, t, t + span, w0, w1, w2, self.counters)
+        if not ok:
+            return False
+        # the frame of the next block's balls: this block's mean velocity
+        self.frame = tuple(float(x) for x in ws.sums[:, :3].sum(axis=0) / n)
+        g = ws.grid
+        run_chunks(sweep_chunks, SWEEP_CHUNKS, g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per, g.one,
+                   g.periods, ws.row_lo, ws.sw_off, ws.sw_cap, blk.sw_i, blk.sw_j, ws.sw_count, threaded=threaded)
+        blk = block_pairs(F, phys, ws, blk, self.counters)
+        run_chunks(predict_chunks, NCHUNK, F, phys, blk.pi, blk.pj, blk.ints[6], ws.p, ws.vel, ws.lag, t, t + span,
+                   blk.tc, blk.its, threaded=blk.ints[6] >= PARALLEL_PAIRS)
+        self.block = block_queue(F, I, ws, blk, self.counters)
+        return True
 
     def log(self):
         out = np.zeros(self.n_log, dtype=[("time", "f8"), ("i", "i8"), ("j", "i8")])

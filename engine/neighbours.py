@@ -150,7 +150,7 @@ def sweep(g, out_i, out_j, cap):
     """The half-stencil sweep of grid ``g``: pairs (i, j) of points in the same or adjacent cells with
     |p_j - p_i| <= e_i + e_j, written to out_i/out_j[:cap]. Returns their number (above cap: only cap were written;
     sweep again with more room)."""
-    return _sweep_rows(np.int64(0), g.ncell[0] * g.ncell[1], g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per,
+    return sweep_rows(np.int64(0), g.ncell[0] * g.ncell[1], g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per,
                        g.one, g.periods, out_i, out_j, np.int64(0), cap)
 
 
@@ -332,7 +332,7 @@ def scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, ce
 
 
 @nb.njit(cache=True, _nrt=False)
-def _sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods, out_i, out_j, off, cap):
+def sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods, out_i, out_j, off, cap):
     """Pairs of the half-stencil sweep (see :func:`sweep`) for the particles in (x, y) rows r0..r1-1 (row = cx n_y + cy), written
     to out_i/out_j[off:off + cap]; returns their number (which may exceed cap: then only cap were written)."""
     n0 = ncell[0]

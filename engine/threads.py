@@ -29,10 +29,10 @@ def _pool(size):
         return pool
 
 
-def run_chunks(kernel, n_chunks, *args):
+def run_chunks(kernel, n_chunks, *args, threaded=True):
     """Call ``kernel(c_lo, c_hi, *args)`` over contiguous ranges covering chunks 0 .. n_chunks - 1, one range per
-    thread (the calling thread takes the last), and wait for all of them."""
-    threads = max(1, min(numba.get_num_threads(), n_chunks))
+    thread (the calling thread takes the last), and wait for all of them. threaded=False: all on this thread."""
+    threads = max(1, min(numba.get_num_threads(), n_chunks)) if threaded else 1
     if threads == 1:
         kernel(0, n_chunks, *args)
         return
