@@ -35,7 +35,7 @@ import numpy as np
 
 from .calendar import heap_grow, heap_pop, heap_push
 from .contact import MAX_ITERATIONS, predict_contact, resolve, separate_pressed
-from .events import own_event
+from .events import next_refresh, own_event
 from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CLOSED_FORM, P_CONTACT_DURATION, P_DRAG_MODE, P_NU,
                      P_PERIODS, P_RECORD, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
 from .motion import move_to, path_weights, set_drag, weights_from_decay
@@ -701,7 +701,7 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
                 set_drag(F, a, drag_mode, nu)
                 set_drag(F, b, drag_mode, nu)
             for q in (a, b):
-                F[q, T_REFRESH] = t + P[P_REFRESH]
+                F[q, T_REFRESH] = next_refresh(F, q, t, P)
                 I[q, STAMP] += 1
             if P[P_RECORD] != 0.0:
                 if n_log == log_t.shape[0]:

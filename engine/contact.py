@@ -11,7 +11,7 @@ it converges onto the first root like Newton's method from the safe side, and pa
 geometrically. States that are already touching or overlapping follow the same paper's rules: approaching
 (f' < 0) collides at once; receding waits until it stops receding (f' >= 0 can only turn negative after f'/F2).
 
-Impulse (paper eqs. 4-6, DESIGN.md section 1), n the unit vector from i to j at contact, m* the reduced mass,
+Impulse (paper eqs. 4-6, the model), n the unit vector from i to j at contact, m* the reduced mass,
 g = (v_i - v_j) + (r_i w_i + r_j w_j) x n the contact-point relative velocity:
     J = -(1 + e) m* (g.n) n - (1 + beta) (2/7) m* g_t
     v_i += J/m_i, v_j -= J/m_j, w_i += r_i (n x J)/I_i, w_j += r_j (n x J)/I_j,   I = (2/5) m r²

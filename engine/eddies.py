@@ -11,15 +11,17 @@ import math
 import numba as nb
 
 from .flow import turbulence_from
-from .layout import (EDDIES, P_CROSSING, P_DRAG_MODE, P_FLOW, P_NU, P_ORIGIN_Y, P_TURBULENCE, T_EDDY, TAU, UF, V0,
-                     X0)
+from .layout import (EDDIES, P_CROSSING, P_DRAG_MODE, P_FLOW, P_NU, P_ORIGIN_Y, P_STATIONARY, P_TURBULENCE, T_EDDY,
+                     TAU, UF, V0, X0)
 from .motion import set_drag
-from .rng import eddy_normals
+from .rng import eddy_normals, eddy_phase
 
 
 @nb.njit(cache=True, _nrt=False)
-def new_eddy(F, I, key, i, t, P):
+def new_eddy(F, I, key, i, t, P, first):
     """Give particle ``i`` (already re-based at time ``t``) a new eddy; set its drag and the eddy's end time.
+    ``first``: the particle's first eddy, whose remaining life is a uniform fraction of its lifetime with a
+    stationary start (Params.eddy_start).
 
     Returns False if the local turbulence is undefined (a particle at or below the decay law's virtual origin).
     """
@@ -53,5 +55,7 @@ def new_eddy(F, I, key, i, t, P):
         reach = tau * math.sqrt(slip2)
         if length < reach:
             lifetime = min(lifetime, -tau * math.log1p(-length / reach))
+    if first and P[P_STATIONARY] != 0.0:
+        lifetime *= eddy_phase(key[i])
     F[i, T_EDDY] = t + lifetime
     return True

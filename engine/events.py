@@ -4,11 +4,14 @@ Each particle carries the times of its next eddy change (T_EDDY) and of its next
 next own event is the earlier of the two. Between its events nothing happens to a particle: it is evaluated lazily.
 """
 
+import math
+
 import numba as nb
+import numpy as np
 
 from .eddies import new_eddy
-from .layout import P_BALLISTIC, P_DRAG_MODE, P_NU, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH
-from .motion import move_to, set_drag
+from .layout import P_BALLISTIC, P_DRAG_MODE, P_DRAG_TOL, P_NU, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH
+from .motion import move_to, refresh_time, set_drag
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -18,13 +21,19 @@ def own_event(F, I, key, i, t, P):
     Returns False if the turbulence at the particle's height is undefined (see engine/flow.py)."""
     move_to(F, i, t, P[P_BALLISTIC] != 0.0)
     if F[i, T_EDDY] <= F[i, T_REFRESH]:
-        ok = new_eddy(F, I, key, i, t, P)
+        ok = new_eddy(F, I, key, i, t, P, np.bool_(False))
     else:
         set_drag(F, i, int(P[P_DRAG_MODE]), P[P_NU])
         ok = True
-    F[i, T_REFRESH] = t + P[P_REFRESH]
+    F[i, T_REFRESH] = next_refresh(F, i, t, P)
     I[i, STAMP] += 1
     return ok
+
+
+@nb.njit(cache=True, _nrt=False)
+def next_refresh(F, i, t, P):
+    """The time of particle i's next drag refresh after its drag was set at t (see engine.motion.refresh_time)."""
+    return refresh_time(F, i, t, int(P[P_DRAG_MODE]), P[P_NU], P[P_DRAG_TOL], P[P_REFRESH])
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -42,7 +51,8 @@ def own_events_before(F, I, key, i, t, P):
 def start_particles(F, I, key, P):
     """First eddy (or mean-flow drag) for every particle at its clock T0. Returns the first bad index or -1."""
     for i in range(F.shape[0]):
-        F[i, T_REFRESH] = F[i, T0] + P[P_REFRESH]
-        if not new_eddy(F, I, key, i, F[i, T0], P):
+        F[i, T_REFRESH] = math.inf      # the first eddy is drawn now (new_eddy takes an eddy change before a refresh)
+        if not new_eddy(F, I, key, i, F[i, T0], P, np.bool_(True)):
             return i
+        F[i, T_REFRESH] = next_refresh(F, i, F[i, T0], P)
     return -1

@@ -1,6 +1,6 @@
 """The carrier flow: mean upward flow plus frozen decaying (or homogeneous) turbulence.
 
-Decaying grid turbulence (DESIGN.md section 1): V² / <u_i'²> = A_i (y/M - xi0)^n, lateral components equal.
+Decaying grid turbulence: V² / <u_i'²> = A_i (y/M - xi0)^n, lateral components equal.
 k = (2 <u'²> + <v'²>) / 2 and, because the mean flow carries the decay past a point at speed V, eps = -V dk/dy,
 which for a common exponent and origin gives eps = n V k / (M (y/M - xi0)).
 The eddy interaction model uses T_I = C k/eps and L_I = (2k/3)^(1/2) T_I.

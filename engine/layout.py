@@ -61,4 +61,6 @@ P_CLOSED_FORM = 12    # contact times in closed form where relative motion is st
 P_ORIGIN_Y = 13       # m, height of the engine's frame origin (positions are held relative to the release)
 P_PERIODS = 14        # 3 entries: the periods of x, y, z (0: unbounded)
 P_FLOW = 17           # the flow constants of engine/flow.py (11 entries)
-NP = 28
+P_DRAG_TOL = 28       # relative drift of f that triggers a drag refresh (0: refresh only at events)
+P_STATIONARY = 29     # 1: the first eddy's remaining life is a uniform fraction of its lifetime
+NP = 30

@@ -99,6 +99,61 @@ def set_drag(F, i, drag_mode, nu):
     F[i, A + 2] = F[i, UF + 2]
 
 
+@nb.njit(cache=True, _nrt=False)
+def refresh_time(F, i, t, drag_mode, nu, tol, interval):
+    """When particle i (re-based at t, its drag just set) must have its drag factor re-evaluated: the first time at
+    which f at the particle's slip has drifted by ``tol`` (relative) from the f in use, or t + interval, whichever is
+    earlier (inf: never). Only Schiller-Naumann drag drifts (tol = 0: no drift bound).
+
+    Along the trajectory the slip relaxes as w(q) = w_inf + (w0 - w_inf) q with q = e^(-(t' - t)/tau) falling from 1
+    (w_inf = u - a, the settling slip), so |w|² = A q² + B q + C is a quadratic in q and f(Re) is monotone in |w|:
+    the drift reaches tol where |w| reaches the slip of f_used (1 + tol) or of f_used (1 - tol), the larger root q
+    below 1 of each of two quadratics.
+    """
+    t_next = t + interval
+    if drag_mode != 0 or not tol > 0.0:
+        return t_next
+    tau = F[i, TAU]
+    f_used = F[i, TAU_STOKES] / tau
+    a_ = 0.0
+    b_ = 0.0
+    c_ = 0.0
+    for c in range(3):
+        w_inf = F[i, UF + c] - F[i, A + c]
+        dw = (F[i, UF + c] - F[i, V0 + c]) - w_inf
+        a_ += dw * dw
+        b_ += 2.0 * w_inf * dw
+        c_ += w_inf * w_inf
+    if not a_ > 0.0:
+        return t_next
+    q_best = 0.0
+    scale = nu / F[i, DIAMETER]      # slip per unit of Re
+    for side in range(2):
+        f_edge = f_used * (1.0 + tol) if side == 0 else f_used * (1.0 - tol)
+        if not f_edge > 1.0:
+            continue     # f >= 1: no lower edge to cross
+        w_edge = ((f_edge - 1.0) / 0.15) ** (1.0 / 0.687) * scale
+        # A q² + B q + (C - w_edge²) = 0, roots in (0, 1)
+        cc = c_ - w_edge * w_edge
+        disc = b_ * b_ - 4.0 * a_ * cc
+        if disc < 0.0:
+            continue
+        sq = math.sqrt(disc)
+        # the two roots, without cancellation
+        if b_ >= 0.0:
+            r1 = (-b_ - sq) / (2.0 * a_)
+            r2 = 2.0 * cc / (-b_ - sq) if (-b_ - sq) != 0.0 else r1
+        else:
+            r1 = 2.0 * cc / (-b_ + sq) if (-b_ + sq) != 0.0 else 0.0
+            r2 = (-b_ + sq) / (2.0 * a_)
+        for q in (r1, r2):
+            if 0.0 < q < 1.0 and q > q_best:
+                q_best = q
+    if q_best > 0.0:
+        t_next = min(t_next, t - tau * math.log(q_best))
+    return t_next
+
+
 def stokes_time(density, diameter, dynamic_viscosity):
     """tau_St = rho_p d² / (18 mu), s."""
     return np.asarray(density) * np.asarray(diameter) ** 2 / (18.0 * dynamic_viscosity)

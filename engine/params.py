@@ -11,6 +11,8 @@ import math
 import numbers
 
 DRAG_LAWS = ("schiller-naumann", "stokes", "none")
+DRAG_REFRESH = ("error-bound", "eddies-and-collisions")
+EDDY_STARTS = ("stationary", "synchronised")
 CONTACT_SOLVERS = ("auto", "root-search")
 TURBULENCE_MODELS = ("decaying", "homogeneous")
 
@@ -24,9 +26,16 @@ class Params:
         mean_flow: m/s, upward mean air velocity V (U = W = 0).
     Drag (paper eq. 1)
         drag: "schiller-naumann" (f = 1 + 0.15 Re_p^0.687), "stokes" (f = 1) or "none" (ballistic: gravity only).
-        drag_refresh_interval: s. The drag factor f is re-evaluated at every eddy change and every collision; with a
-            value here it is also re-evaluated at least this often (the exact solution holds f fixed in between).
-            None = only at eddy changes and collisions (the paper's choice).
+        drag_refresh: when the drag factor f, held fixed between refreshes by the exact solution, is re-evaluated from
+            the slip: "error-bound" (default) at every eddy change and collision, and in between whenever f at the
+            current slip has drifted by drag_tolerance from the f in use (a time found in closed form along the
+            trajectory: the slip relaxes as w(t) = w_inf + (w0 - w_inf) e^(-t/tau)); "eddies-and-collisions" only at
+            eddy changes and collisions (the paper's choice: a particle released at rest keeps f = 1 and settles at
+            the Stokes speed, glass 29 % too fast).
+        drag_tolerance: relative drift of f that triggers a refresh (error-bound). At convergence the f in use is
+            within this of the exact one, so the terminal velocity is within drag_tolerance / (1 + Re f'/f) of the
+            Schiller-Naumann one: 0.004 keeps it within 0.4 % for any particle.
+        drag_refresh_interval: s. With a value, f is also re-evaluated at least this often. None: no fixed cadence.
     Turbulence (eddy interaction model)
         turbulence: eddy interaction model on/off (off: the particle sees the mean flow only).
         turbulence_model: "decaying" (frozen grid turbulence, V²/<u_i'²> = A_i (y/M - xi0)^n) or "homogeneous"
@@ -37,6 +46,12 @@ class Params:
             full record ships as puffviz/data/calibration.json; a test keeps the two equal). Other constants are
             given to Params like any other field.
         eddy_time_constant: C in T_I = C k/eps (paper: 0.3).   eddy_crossing: apply the crossing time limit.
+        eddy_start: "stationary" (default): each particle's first eddy has a remaining life of U times its lifetime
+            (U uniform in [0, 1) from the particle's random stream), the phase of an eddy process that has been
+            running for ever (for fixed lifetimes the residual life of an equilibrium renewal process is uniform), so
+            the particles do not change eddies in step; "synchronised": every particle starts a fresh eddy at t = 0
+            (the eddy changes of particles that are not crossing-limited then stay in step for the whole run, and
+            every average over the puff shows steps at the eddy lifetime).
         homogeneous_variance_lateral, homogeneous_variance_streamwise: m²/s².  homogeneous_eddy_lifetime: s.
     Collisions (paper eqs. 4-6)
         collisions: exact hard-sphere collisions on/off.  restitution: e, normal.  tangential_restitution: beta
@@ -75,6 +90,8 @@ class Params:
     vertical_period: float | None = None
     record_collisions: bool = False
     # --- drag
+    drag_refresh: str = "error-bound"
+    drag_tolerance: float = 0.004
     drag_refresh_interval: float | None = None
     # --- turbulence
     turbulence_model: str = "decaying"
@@ -85,6 +102,7 @@ class Params:
     decay_exponent: float = 1.0025
     eddy_time_constant: float = 0.3
     eddy_crossing: bool = True
+    eddy_start: str = "stationary"
     homogeneous_variance_lateral: float = 0.01
     homogeneous_variance_streamwise: float = 0.01
     homogeneous_eddy_lifetime: float = 0.01
@@ -138,6 +156,9 @@ class Params:
         finite("fluid_kinematic_viscosity", 0.0, lo_open=True)
         finite("mean_flow")
         need(self.drag in DRAG_LAWS, "drag", f"one of {DRAG_LAWS}")
+        need(self.drag_refresh in DRAG_REFRESH, "drag_refresh", f"one of {DRAG_REFRESH}")
+        need(self.eddy_start in EDDY_STARTS, "eddy_start", f"one of {EDDY_STARTS}")
+        finite("drag_tolerance", 0.0, 0.5, lo_open=True)
         need(self.contact_solver in CONTACT_SOLVERS, "contact_solver", f"one of {CONTACT_SOLVERS}")
         need(self.turbulence_model in TURBULENCE_MODELS, "turbulence_model", f"one of {TURBULENCE_MODELS}")
         for flag in ("turbulence", "collisions", "record_collisions", "eddy_crossing", "rotation"):

@@ -55,3 +55,13 @@ def eddy_normals(key, eddy):
     z0, z1 = normal_pair(key, 2 * eddy)
     z2, _ = normal_pair(key, 2 * eddy + 1)
     return z0, z1, z2
+
+
+_PHASE = np.uint64(0x5851F42D4C957F2D)
+
+
+@nb.njit(cache=True)
+def eddy_phase(key):
+    """A uniform number in (0, 1) for the phase of a particle's first eddy (a stream of its own: the eddies' normals
+    are untouched)."""
+    return uniform(key ^ _PHASE, np.uint64(0))

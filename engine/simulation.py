@@ -75,7 +75,7 @@ def _readonly(a):
 
 
 class Simulation:
-    """A puff of particles advanced through the model of DESIGN.md section 1. Build with :meth:`from_arrays`."""
+    """A puff of particles advanced through the model of the model. Build with :meth:`from_arrays`."""
 
     def __init__(self, params: Params, state, seed: int, n_species: int, origin=(0.0, 0.0, 0.0)):
         self.params = params
@@ -140,9 +140,10 @@ class Simulation:
             species = np.asarray(species)
             if species.shape != (n,) or not np.issubdtype(species.dtype, np.integer) or species.min() < 0:
                 raise ValueError("species: must be (N,) non-negative integers")
+        origin = positions.mean(axis=0)
         if params.collisions:
             _check_periods(params, diameters)
-        origin = positions.mean(axis=0)
+            _check_overlaps(params, positions - origin, diameters)
         state = new_state(params, positions - origin, velocities, diameters, densities, species, int(seed))
         return cls(params, state, int(seed), int(species.max()) + 1, origin)
 
@@ -284,6 +285,33 @@ def _array(name, value, shape):
         raise ValueError(f"{name}: contains NaN or infinite values (first at flat index "
                          f"{int(np.argmax(~np.isfinite(a.ravel())))})")
     return a
+
+
+def _check_overlaps(params, positions, diameters):
+    """Refuse two spheres that overlap by more than round-off: their contact normal (and the collision that ended
+    their approach) is undefined. Touching pairs, or pairs overlapping within round-off, are accepted: a release
+    lattice with zero gaps is such a case. Round-off here: 1e-12 of the contact distance plus 8 ulps of the
+    coordinates (positions relative to the release centroid, as the engine holds them)."""
+    from .neighbours import pairs_within
+
+    periods = np.array([params.lateral_period or 0.0, params.vertical_period or 0.0, params.lateral_period or 0.0])
+    pi, pj = pairs_within(positions, 0.5 * diameters, periods)
+    if len(pi) == 0:
+        return
+    d = positions[pj] - positions[pi]
+    for c in range(3):
+        if periods[c] > 0:
+            d[:, c] -= periods[c] * np.round(d[:, c] / periods[c])
+    dist = np.sqrt(np.sum(d * d, axis=1))
+    sigma = 0.5 * (diameters[pi] + diameters[pj])
+    tol = 1e-12 * sigma + 8 * np.finfo(float).eps * (np.abs(positions[pi]).sum(1) + np.abs(positions[pj]).sum(1))
+    deep = sigma - dist > tol
+    if np.any(deep):
+        k = int(np.argmax((sigma - dist) * deep))
+        i, j = sorted((int(pi[k]), int(pj[k])))
+        raise ValueError(f"positions: particles {i} and {j} overlap by {sigma[k] - dist[k]:.3g} m "
+                         f"({(sigma[k] - dist[k]) / sigma[k]:.3g} of their contact distance {sigma[k]:.3g} m; "
+                         f"{int(deep.sum())} overlapping pair(s) in all): spheres may touch but not overlap")
 
 
 def _check_periods(params, diameters):

@@ -12,9 +12,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .flow import flow_tuple
-from .layout import (A, DIAMETER, MASS, NF, NI, NP, P_BALLISTIC, P_BETA, P_CLOSED_FORM, P_CONTACT_DURATION, P_CROSSING,
-                     P_DRAG_MODE, P_FLOW, P_INELASTIC, P_NU, P_ORIGIN_Y, P_PERIODS, P_RECORD, P_REFRESH, P_RESTITUTION,
-                     P_ROTATION, P_TURBULENCE, SETTLING, SPECIES, T_REFRESH, TAU_STOKES, V0, X0, X_RELEASE)
+from .layout import (DIAMETER, MASS, NF, NI, NP, P_BALLISTIC, P_BETA, P_CLOSED_FORM, P_CONTACT_DURATION, P_CROSSING,
+                     P_DRAG_MODE, P_DRAG_TOL, P_FLOW, P_INELASTIC, P_NU, P_ORIGIN_Y, P_PERIODS, P_RECORD, P_REFRESH,
+                     P_RESTITUTION, P_ROTATION, P_STATIONARY, P_TURBULENCE, SETTLING, SPECIES, T_REFRESH, TAU_STOKES, V0,
+                     X0, X_RELEASE)
 from .motion import DRAG_MODE, stokes_time
 from .rng import particle_key
 
@@ -46,6 +47,9 @@ def physics_from(params, origin_y: float = 0.0) -> np.ndarray:
     P[P_PERIODS + 1] = params.vertical_period or 0.0
     P[P_PERIODS + 2] = params.lateral_period or 0.0
     P[P_FLOW:P_FLOW + 11] = flow_tuple(params)
+    P[P_DRAG_TOL] = params.drag_tolerance if params.drag_refresh == "error-bound" and params.drag == "schiller-naumann" \
+        else 0.0
+    P[P_STATIONARY] = params.eddy_start == "stationary"
     return P
 
 

@@ -10,7 +10,7 @@ This is the paper's algorithm written out slowly and independently of engine/col
         else if T_w is an eddy change: draw the new eddy of that particle
         T = that time
 
-Trajectories (DESIGN.md section 1) between a particle's events, with s = t - t_base:
+Trajectories (the engine's exact solution, engine/motion.py) between a particle's events, with s = t - t_base:
 
     drag on:   x(s) = x0 + a s + (v0 - a) tau (1 - exp(-s/tau)),  v(s) = a + (v0 - a) exp(-s/tau),
                a = u_f - g (1 - rho/rho_p) tau y_hat,  tau = rho_p d² / (18 mu f),  f = 1 + 0.15 Re^0.687 (or 1)
@@ -34,10 +34,11 @@ F'/K, and the search starts there. A pair still touching then (a persistent cont
 e = 0) raises BruteForceError: the reference is meant for cases whose answer is unique.
 
 Inputs borrowed from the engine (data, not algorithm): the counter-based random
-stream (engine.rng.particle_key / eddy_normals) and the flow's local variances and T_I (engine.flow.turbulence_at),
+stream (engine.rng.particle_key / eddy_normals / eddy_phase) and the flow's local variances and T_I (engine.flow.turbulence_at),
 so that the reference sees the same fluid velocities. The eddy rules (u' = sqrt(var) z, lifetime min(T_I, t_cross),
 t_cross from the slip at the eddy's start with the new tau, f re-evaluated at every eddy change and every
-collision), the drag law and the impulse are written here again.
+collision and, with the error-bound refresh, whenever it has drifted by drag_tolerance, found here by sampling the
+trajectory; the stationary first eddy's uniform phase), the drag law and the impulse are written here again.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from engine.flow import flow_tuple, turbulence_at
-from engine.rng import eddy_normals, particle_key
+from engine.rng import eddy_normals, eddy_phase, particle_key
 
 SAMPLES = 24              # sample points per (sub-)window
 MAX_DEPTH = 40            # recursion depth of the sampling (each level divides the interval by SAMPLES)
@@ -104,6 +105,10 @@ class BruteForce:
         self.tau = np.full(n, math.inf)
         self.uf = np.zeros((n, 3))
         self.t_eddy = np.full(n, math.inf)
+        self.t_refresh = np.full(n, math.inf)
+        self.refresh_tol = float(p.drag_tolerance) if (p.drag_refresh == "error-bound" and self.schiller) else 0.0
+        self.refresh_interval = float(p.drag_refresh_interval or math.inf)
+        self.refreshes = 0
         self.n_eddy = np.zeros(n, np.int64)
         self.keys = [np.uint64(particle_key(np.uint64(seed), np.uint64(i))) for i in range(n)]
         self.collision_count = np.zeros(n, np.int64)
@@ -113,7 +118,7 @@ class BruteForce:
         self.iu, self.ju = np.triu_indices(n, 1)
         self.sigma_pair = self.radius[self.iu] + self.radius[self.ju]
         for i in range(n):
-            self._new_eddy(i, 0.0)
+            self._new_eddy(i, 0.0, first=True)
 
     # ------------------------------------------------------------------ single-particle physics
     def _set_drag(self, i):
@@ -128,12 +133,14 @@ class BruteForce:
         self.tau[i] = tau
         self.acc[i] = self.uf[i] - np.array([0.0, self.g_eff[i] * tau, 0.0])
 
-    def _new_eddy(self, i, t):
-        """Particle i (based at t) meets a new eddy at t."""
+    def _new_eddy(self, i, t, first=False):
+        """Particle i (based at t) meets a new eddy at t. The first eddy of a stationary start keeps a uniform fraction
+        of its lifetime (Params.eddy_start; the fraction is the engine's random stream, a shared input)."""
         if not self.turbulence:
             self.uf[i] = (0.0, self.mean_flow, 0.0)
             self._set_drag(i)
             self.t_eddy[i] = math.inf
+            self._schedule_refresh(i, t)
             return
         var_lat, var_str, k, eps, t_i = turbulence_at(self.flow, self.x0[i, 1] + self.origin[1])
         if not (t_i > 0.0 and var_lat >= 0.0):
@@ -148,7 +155,40 @@ class BruteForce:
             reach = self.tau[i] * float(np.sqrt(np.sum((self.uf[i] - self.v0[i]) ** 2)))
             if length < reach:
                 life = min(life, -self.tau[i] * math.log1p(-length / reach))
+        if first and self.params.eddy_start == "stationary":
+            life *= float(eddy_phase(self.keys[i]))
         self.t_eddy[i] = t + life
+        self._schedule_refresh(i, t)
+
+    def _drift(self, i, s):
+        """Relative drift f(slip after time s along i's trajectory) / f in use - 1 (s an array, i based)."""
+        x, v = self.at(np.full(len(s), i), self.t_base[i] + s)
+        slip = np.sqrt(np.sum((self.uf[i] - v) ** 2, axis=1))
+        f = 1.0 + 0.15 * (slip * self.diameter[i] / self.nu) ** 0.687
+        return f / (self.tau_stokes[i] / self.tau[i]) - 1.0
+
+    def _schedule_refresh(self, i, t):
+        """Params.drag_refresh = "error-bound": the first time after t (particle i based at t, drag just set) at which
+        f at its slip has drifted by drag_tolerance from the f in use, found by dense sampling of the trajectory and
+        brentq (written here, not the engine's closed form); or t + drag_refresh_interval if earlier."""
+        t_next = t + self.refresh_interval
+        if self.refresh_tol > 0.0 and not self.ballistic:
+            tau = self.tau[i]
+            s = np.concatenate([[0.0], tau * np.geomspace(1e-9, 60.0, 2400)])
+            drift = np.abs(self._drift(i, s)) - self.refresh_tol
+            over = np.nonzero(drift >= 0.0)[0]
+            if len(over):
+                k = int(over[0])
+                g = lambda u: abs(float(self._drift(i, np.array([u]))[0])) - self.refresh_tol
+                root = brentq(g, s[k - 1], s[k], xtol=1e-15 * max(s[k], 1e-300), rtol=1e-15, maxiter=500)
+                t_next = min(t_next, t + root)
+        self.t_refresh[i] = t_next
+
+    def _refresh(self, i, t):
+        """Particle i (based at t): its drag factor from its slip now."""
+        self._set_drag(i)
+        self._schedule_refresh(i, t)
+        self.refreshes += 1
 
     def at(self, idx, t):
         """Positions and velocities of particles ``idx`` at times ``t`` (broadcast: idx (...), t (...))."""
@@ -176,7 +216,7 @@ class BruteForce:
                 out[..., c] -= self.period[c] * np.round(out[..., c] / self.period[c])
         return out
 
-    # ------------------------------------------------------------------ the impulse (DESIGN.md section 1)
+    # ------------------------------------------------------------------ the impulse (engine/contact.py's law)
     def _collide(self, i, j, t):
         self._rebase(i, t)
         self._rebase(j, t)
@@ -210,6 +250,8 @@ class BruteForce:
         self._set_drag(i)
         self._set_drag(j)
         self._separate_if_pressed(i, j, nvec)
+        self._schedule_refresh(i, t)
+        self._schedule_refresh(j, t)
         self.collision_count[i] += 1
         self.collision_count[j] += 1
         self.log.append((t, min(i, j), max(i, j)))
@@ -384,7 +426,7 @@ class BruteForce:
         T = self.t
         events = 0
         while True:
-            te = float(self.t_eddy.min())
+            te = float(min(self.t_eddy.min(), self.t_refresh.min()))
             t_w = min(te, t_end, T + self._cap(T))
             hit = self.earliest_contact(T, t_w)
             if hit is not None and hit[0] < t_w:
@@ -392,9 +434,12 @@ class BruteForce:
                 self._collide(i, j, tc)
                 T = tc
             elif t_w == te and te < t_end:
-                for i in np.nonzero(self.t_eddy == te)[0]:
+                for i in np.nonzero((self.t_eddy == te) | (self.t_refresh == te))[0]:
                     self._rebase(int(i), te)
-                    self._new_eddy(int(i), te)
+                    if self.t_eddy[i] <= self.t_refresh[i]:
+                        self._new_eddy(int(i), te)     # an eddy change sets the drag too
+                    else:
+                        self._refresh(int(i), te)
                 T = te
             elif t_w >= t_end:
                 break

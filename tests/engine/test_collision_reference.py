@@ -4,7 +4,7 @@ Reference: ``BruteForce`` advances all particles to the globally earliest contac
 (minimum periodic images) along the exact trajectories, with its own root search and its own impulse, eddy and drag
 code (see its docstring); only the random stream and the flow's variances are shared inputs.
 
-Contract (DESIGN.md section 5): the same collisions, same pairs, same order, times to 1e-9 relative; and the same
+Contract: the same collisions, same pairs, same order, times to 1e-9 relative; and the same
 log whatever the output interval (how often advance() is called) and whatever Params.collision_block.
 
 Horizons are chosen so that each particle collides a few times only: hard-sphere dynamics amplify any difference

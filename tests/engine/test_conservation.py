@@ -1,6 +1,6 @@
 """Conservation in every collision and over long runs.
 
-References: the conservation laws themselves (DESIGN.md section 1), evaluated here from snapshots with plain numpy:
+References: the conservation laws themselves, evaluated here from snapshots with plain numpy:
 - total linear momentum sum m v;
 - total angular momentum about the fixed origin, sum m x × v + I omega (unwrapped positions, no periodic boundary:
   with a period, an impulse applied between images would move the unwrapped arm by a period);
@@ -134,7 +134,7 @@ def test_every_collision_conserves_momentum_and_angular_momentum(e, beta):
     assert worst["e"] <= 1e-13, f"energy changed by {worst['e']:.3e} of the total in one collision"
     if e == 1.0 and beta == 0.0:
         assert e_prev < e0 * (1 - 1e-6), "sticking collisions (beta = 0) must dissipate energy"
-    # observing between every two collisions must not change the log (DESIGN.md section 5: any output interval)
+    # observing between every two collisions must not change the log (the engine's contract: any output interval)
     assert len(relog) == len(log) and np.array_equal(relog["i"], log["i"]) and np.array_equal(relog["j"], log["j"])
     rel = np.abs(relog["time"] - log["time"]) / log["time"]
     k = int(np.argmax(rel))

@@ -1,4 +1,4 @@
-"""Hard cases of the collision engine (DESIGN.md section 5): simultaneous collisions, touching pairs, zero-gap
+"""Hard cases of the collision engine: simultaneous collisions, touching pairs, zero-gap
 lattices, slow and nearly parallel approaches, e -> 0, tau_p far from the block length, Re_p ~ 100.
 
 References: closed forms written in each test (straight lines, 1D restitution), the brute force of

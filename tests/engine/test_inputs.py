@@ -1,4 +1,4 @@
-"""Bad input gives a clear error that names what is wrong (DESIGN.md section 5): never a crash deep in a kernel,
+"""Bad input gives a clear error that names what is wrong: never a crash deep in a kernel,
 never a hang, never a silent wrong result.
 
 Reference: the contract itself. Each case checks the exception type and that the message names the offending
@@ -62,6 +62,27 @@ def test_from_arrays_rejects_bad_arrays(kwargs, words):
         assert word in str(err.value), (word, str(err.value))
 
 
+def test_overlapping_spheres_are_refused_with_the_pair_and_the_depth():
+    """With collisions on, two spheres closer than their contact distance by more than round-off have no defined
+    contact normal: refused, naming the pair and the depth. Touching (or overlapping by round-off) is accepted, across a
+    periodic boundary too; without collisions overlaps do not matter and are accepted."""
+    p = Params(collisions=True, turbulence=False, stations=(), lag_window=0.0, lateral_period=1e-3)
+    same = np.array([[0.0, 0.5, 0.0], [2e-4, 0.5, 0.0], [2e-4, 0.5, 0.0]])
+    with pytest.raises(ValueError) as err:
+        Simulation.from_arrays(p, same, np.zeros((3, 3)), np.full(3, 50e-6), np.full(3, 1000.0))
+    message = str(err.value)
+    assert "particles 1 and 2" in message and "overlap by 5e-05 m" in message, message
+    deep = np.array([[0.0, 0.5, 0.0], [40e-6, 0.5, 0.0]])
+    with pytest.raises(ValueError, match=r"particles 0 and 1 overlap by 1e-05 m"):
+        Simulation.from_arrays(p, deep, np.zeros((2, 3)), np.full(2, 50e-6), np.full(2, 1000.0))
+    across = np.array([[10e-6, 0.5, 0.0], [1e-3 - 30e-6, 0.5, 0.0]])          # 40 um apart through the boundary
+    with pytest.raises(ValueError, match="particles 0 and 1"):
+        Simulation.from_arrays(p, across, np.zeros((2, 3)), np.full(2, 50e-6), np.full(2, 1000.0))
+    touching = np.array([[0.0, 0.5, 0.0], [50e-6 * (1 - 1e-15), 0.5, 0.0], [1e-4, 0.5, 0.0]])
+    Simulation.from_arrays(p, touching, np.zeros((3, 3)), np.full(3, 50e-6), np.full(3, 1000.0))
+    Simulation.from_arrays(P, same, np.zeros((3, 3)), np.full(3, 50e-6), np.full(3, 1000.0))
+
+
 def test_from_arrays_needs_params():
     with pytest.raises(TypeError, match="Params"):
         Simulation.from_arrays({"gravity": 9.81}, X, V, D, R)
@@ -105,6 +126,13 @@ def test_good_edge_cases_are_accepted():
     ("decay_exponent", math.nan, ["finite"]),
     ("grid_mesh", 0.0, ["> 0"]),
     ("lag_window", -0.1, [">= 0"]),
+    ("drag_refresh", "always", ["error-bound", "eddies-and-collisions"]),
+    ("drag_refresh", None, ["error-bound"]),
+    ("drag_tolerance", 0.0, ["> 0"]),
+    ("drag_tolerance", 0.9, ["<= 0.5"]),
+    ("drag_tolerance", "0.01", ["finite number"]),
+    ("eddy_start", "random", ["stationary", "synchronised"]),
+    ("contact_solver", "newton", ["auto", "root-search"]),
 ])
 def test_params_reject_bad_values(field, value, words):
     """Params(field=bad) raises ValueError whose message names Params.<field> and the allowed values."""

@@ -161,8 +161,9 @@ def test_terminal_velocity_of_the_four_particles(snyder_lumley_particles, termin
 
 @pytest.mark.parametrize("mean_flow", [0.0, 6.55], ids=["still-air", "uniform-flow"])
 def test_frozen_drag_factor_misses_the_terminal_velocity(mean_flow, terminal_speed):
-    """Why drag_refresh_interval exists: with turbulence off and f evaluated only once (refresh None), a particle
-    released at rest keeps the f of its first slip for ever.
+    """Why the drag factor must be refreshed between events: with turbulence off and f evaluated only at eddy changes
+    and collisions (Params.drag_refresh = "eddies-and-collisions", the paper's choice), a particle released at rest
+    keeps the f of its first slip for ever.
 
     Compares against: the brentq terminal velocities (Stokes and Schiller-Naumann) of a glass sphere.
     - In still air the first slip is zero, so f = 1: the particle ends at the *Stokes* terminal speed, 29 % too fast.
@@ -174,7 +175,8 @@ def test_frozen_drag_factor_misses_the_terminal_velocity(mean_flow, terminal_spe
     g_eff = G * (1 - RHO / rho_p)
     t_end = 20 * stokes_time(d, rho_p)
     right = terminal_speed(d, rho_p)
-    frozen = Simulation.from_arrays(quiet(drag="schiller-naumann", mean_flow=mean_flow, sample_interval=0.05),
+    frozen = Simulation.from_arrays(quiet(drag="schiller-naumann", mean_flow=mean_flow, sample_interval=0.05,
+                                          drag_refresh="eddies-and-collisions"),
                                     [[0, 0.5, 0]], [[0, 0, 0]], [d], [rho_p])
     v_frozen = mean_flow - frozen.advance(t_end).snapshot().velocity[0, 1]
     if mean_flow == 0.0:
@@ -185,14 +187,15 @@ def test_frozen_drag_factor_misses_the_terminal_velocity(mean_flow, terminal_spe
     assert v_frozen == pytest.approx(expected, rel=1e-6)
     assert abs(v_frozen / right - 1) > 0.25
     refreshed = Simulation.from_arrays(quiet(drag="schiller-naumann", mean_flow=mean_flow, sample_interval=0.05,
-                                             drag_refresh_interval=1e-3),
+                                             drag_refresh="eddies-and-collisions", drag_refresh_interval=1e-3),
                                        [[0, 0.5, 0]], [[0, 0, 0]], [d], [rho_p])
     v_refreshed = mean_flow - refreshed.advance(t_end).snapshot().velocity[0, 1]
     assert v_refreshed == pytest.approx(right, rel=1e-6)
 
 
 def test_schiller_naumann_trajectory_converges_at_first_order():
-    """A glass sphere with slip in all three components, Schiller-Naumann drag refreshed every h.
+    """A glass sphere with slip in all three components, Schiller-Naumann drag refreshed every h (and at no other
+    time: drag_refresh = "eddies-and-collisions", with no eddies or collisions here).
 
     Compares against: scipy.integrate.solve_ivp (DOP853, rtol 1e-12, atol 1e-15) of eq. 1 with f re-evaluated
     continuously from the instantaneous slip. Holding f fixed for h makes a local error O(h²) per refresh and a
@@ -215,7 +218,8 @@ def test_schiller_naumann_trajectory_converges_at_first_order():
     errors = []
     for h in [2e-3, 1e-3, 5e-4, 2.5e-4]:
         sim = Simulation.from_arrays(quiet(drag="schiller-naumann", mean_flow=V, drag_refresh_interval=h,
-                                           sample_interval=0.01), [x0], [u0], [d], [rho_p])
+                                           drag_refresh="eddies-and-collisions", sample_interval=0.01),
+                                     [x0], [u0], [d], [rho_p])
         err_v = err_x = 0.0
         for j, t in enumerate(times):
             snap = sim.advance(t).snapshot()
@@ -226,3 +230,23 @@ def test_schiller_naumann_trajectory_converges_at_first_order():
         assert 1.8 < v1 / v2 < 2.2, errors
         assert 1.8 < x1 / x2 < 2.2, errors
     assert errors[-1][1] < 5e-3 * np.linalg.norm(u0 - [0, V, 0])
+
+
+@pytest.mark.parametrize("mean_flow", [0.0, 6.55], ids=["still-air", "uniform-flow"])
+def test_error_bound_refresh_reaches_the_terminal_velocity(snyder_lumley_particles, terminal_speed, mean_flow):
+    """The default drag refresh (Params.drag_refresh = "error-bound"): the four Snyder & Lumley particles released at
+    rest (in still air, and at rest in the mean flow) reach their Schiller-Naumann terminal velocity within 0.5 %.
+
+    Compares against: the brentq terminal velocities of conftest.py (force balance, written from the physics). The
+    bound: at convergence the f in use is within drag_tolerance (0.4 %) of f at the actual slip, so the speed is
+    within 0.4 % / (1 + Re f'/f) of the terminal one; 0.5 % is the accuracy the default promises. The refreshes are
+    counted (a particle that never refreshed would be at the Stokes or the frozen speed, 2-29 % off).
+    """
+    for name, (d, rho_p) in snyder_lumley_particles.items():
+        sim = Simulation.from_arrays(quiet(drag="schiller-naumann", mean_flow=mean_flow, sample_interval=0.05),
+                                     [[0, 0.5, 0]], [[0, 0, 0]], [d], [rho_p])
+        t_end = 30 * stokes_time(d, rho_p)
+        v = mean_flow - sim.advance(t_end).snapshot().velocity[0, 1]
+        right = terminal_speed(d, rho_p)
+        assert abs(v / right - 1) < 5e-3, f"{name}: {v:.6g} m/s against {right:.6g} m/s"
+        assert sim.counters["own_events"] >= 1, f"{name}: the drag was never refreshed"

@@ -2,8 +2,8 @@ r"""The eddy interaction model in stationary homogeneous turbulence, against clo
 
 Set-up (turbulence_model = "homogeneous", eddy_crossing = False, gravity = 0, mean flow 0, Stokes drag): every
 particle sees a fluid velocity f_n drawn i.i.d. from N(0, sigma²) per component and held for a fixed time T, and
-obeys du/dt = (f - u)/tau. In the engine every particle meets its first eddy at t = 0, so all eddies start at the
-same times nT: the eddies are *synchronised* across particles, and an ensemble average at a fixed time t sees one
+obeys du/dt = (f - u)/tau. With eddy_start = "synchronised" every particle meets its first eddy at t = 0, so all
+eddies start at the same times nT: the eddies are *synchronised* across particles, and an ensemble average at a fixed time t sees one
 phase s = t - nT of the eddy, not a uniformly distributed one.
 
 Derivation (r = exp(-T/tau), q(s) = exp(-s/tau)):
@@ -59,7 +59,7 @@ def homogeneous_params(sample_interval):
     return Params(turbulence=True, turbulence_model="homogeneous", homogeneous_variance_lateral=SIGMA2,
                   homogeneous_variance_streamwise=SIGMA2_V, homogeneous_eddy_lifetime=T, eddy_crossing=False,
                   gravity=0.0, drag="stokes", mean_flow=0.0, collisions=False, sample_interval=sample_interval,
-                  stations=(), lag_window=0.0)
+                  stations=(), lag_window=0.0, eddy_start="synchronised")
 
 
 def boundary_variance(tau):
@@ -225,3 +225,40 @@ def test_long_time_diffusivity(dispersion_run, j, capsys):
               f"2D = sigma² T = {SIGMA2 * T:.4e} (error {slope / (SIGMA2 * T) - 1:+.2%})")
     assert abs(slope - SIGMA2 * T) < 4 * stderr
     assert stderr < 0.02 * SIGMA2 * T
+
+
+def test_stationary_start_spreads_the_eddy_changes_over_a_lifetime():
+    """Params.eddy_start = "stationary" (the default): the first eddy of every particle keeps a uniform fraction of
+    its lifetime, so the eddy changes of a species that is not crossing-limited are spread uniformly over an eddy
+    lifetime instead of all falling at t = T, 2T, ...
+
+    Compares against: the uniform distribution on [0, T) (Kolmogorov-Smirnov, scipy), applied to the times of every
+    particle's first eddy change modulo T (measured from the eddy counts at fine snapshots: 4,000 particles, one
+    sample per T/64). Significance 1e-3, so the test fails by chance once in a thousand runs of a different seed;
+    the seed is fixed. The synchronised start (the paper's) is checked to fail the same test, all at phase ~0.
+    """
+    from scipy.stats import kstest
+
+    n, per = 4000, 64
+    x = np.zeros((n, 3))
+    x[:, 0] = np.arange(n) * 1e-3
+    v = np.zeros((n, 3))
+    d = np.full(n, 20e-6)
+    rho = np.full(n, 1000.0)
+    for start in ("stationary", "synchronised"):
+        p = homogeneous_params(T / per).replace(eddy_start=start)
+        sim = Simulation.from_arrays(p, x, v, d, rho, seed=5)
+        first = np.full(n, np.nan)
+        last = sim.snapshot().fluid_velocity_seen[:, 0].copy()
+        for k in range(1, 2 * per + 1):
+            t = k * T / per
+            u = sim.advance(t).snapshot().fluid_velocity_seen[:, 0]
+            first[(u != last) & np.isnan(first)] = t      # the first change lies in (t - T/per, t]
+            last = u.copy()
+        assert np.all(np.isfinite(first)), "a particle kept its first eddy for two lifetimes"
+        phase = (first % T) / T
+        p_value = kstest(phase, "uniform").pvalue
+        if start == "stationary":
+            assert p_value > 1e-3, f"first eddy changes not uniform over the lifetime (KS p = {p_value:.2e})"
+        else:
+            assert p_value < 1e-10, "the synchronised start should put every change at the same phase"

@@ -9,7 +9,7 @@ References (none of them is the engine's code):
   tangential contact velocity -beta times its value (contact velocities from v + omega x r, not from the engine's
   formula). Textbook limits (equal masses head-on: exchange; smooth oblique: 90 degrees) are checked on the solver too.
 
-Tolerances: contact times 1e-9 relative (DESIGN.md section 5); velocities and spins 1e-8 of the speed scale (the
+Tolerances: contact times 1e-9 relative (the engine's contract against the brute-force reference); velocities and spins 1e-8 of the speed scale (the
 contact normal is fixed by the contact time; a relative time error of 1e-9 moves it by about that much).
 """
 
@@ -442,8 +442,9 @@ def test_stokes_pair_in_still_fluid():
 
 
 def test_schiller_naumann_drag_factor_renewed_at_the_collision():
-    """Schiller-Naumann drag with gravity and the mean flow, turbulence off: f is set from the slip at t = 0 and
-    held until the collision, where it is evaluated again from each sphere's new slip (DESIGN.md section 1). Both the
+    """Schiller-Naumann drag with gravity and the mean flow, turbulence off, the paper's refresh (only at eddy changes
+    and collisions): f is set from the slip at t = 0 and held until the collision, where it is evaluated again from
+    each sphere's new slip. Both the
     contact time (brentq on the exponential paths) and the state 5 ms later are checked against that rule."""
     rho_f, nu, g, V = 1.205, 14.93e-6, 9.81, 6.55
     mu = rho_f * nu
@@ -472,7 +473,7 @@ def test_schiller_naumann_drag_factor_renewed_at_the_collision():
     assert k > 0
     t_c = brentq(gap, ts[k - 1], ts[k], xtol=1e-20, rtol=1e-15)
     params = Params(drag="schiller-naumann", turbulence=False, collisions=True, record_collisions=True,
-                    stations=(), lag_window=0.0)
+                    stations=(), lag_window=0.0, drag_refresh="eddies-and-collisions")
     t_end = t_c + 5e-3
     sim = Simulation.from_arrays(params, x, v, d, rho)
     sim.advance(t_end)
