@@ -521,3 +521,86 @@ def new_grid_nb(n):
                 np.zeros(3, np.bool_), np.zeros((n, 3), np.int64), np.zeros(n, np.int64),
                 np.zeros(cells + 1, np.int64), np.zeros(cells, np.int64), np.zeros(n, np.int64), np.zeros((n, 3)),
                 np.zeros((n, 3)), np.zeros(n), np.zeros(1, np.int64))
+
+
+@nb.njit(cache=True)
+def k_nearest(p, k, periods, cell):
+    """The k nearest neighbours of every point (minimum image): (nbr (N, k) int64, dist (N, k)), nearest first; -1 and
+    inf where fewer than k other points exist.
+
+    A cell grid of width ``cell`` (a radius that holds about k points is a good choice); for each point the cells in
+    growing cubic shells are scanned until k points are known that are nearer than the shell's inner radius (no
+    unscanned cell can hold a nearer one), keeping the k nearest by insertion."""
+    n = p.shape[0]
+    g = new_grid_nb(n)
+    ext = np.full(n, 0.5 * cell)
+    build_grid(g, p, ext, cell, periods)
+    n0 = g.ncell[0]
+    n1 = g.ncell[1]
+    n2 = g.ncell[2]
+    nbr = np.full((n, k), -1, np.int64)
+    dist = np.full((n, k), np.inf)
+    max_shell = max(n0, max(n1, n2))
+    width = min(1.0 / g.inv[0], min(1.0 / g.inv[1], 1.0 / g.inv[2]))    # the cells as built (they may be wider)
+    for i in range(n):
+        cx0 = g.cell_xyz[i, 0]
+        cy0 = g.cell_xyz[i, 1]
+        cz0 = g.cell_xyz[i, 2]
+        found = 0
+        for shell in range(max_shell + 1):
+            # the cells at Chebyshev distance exactly `shell` from i's cell
+            for dx in range(-shell, shell + 1):
+                for dy in range(-shell, shell + 1):
+                    for dz in range(-shell, shell + 1):
+                        if max(abs(dx), max(abs(dy), abs(dz))) != shell:
+                            continue
+                        cx = cx0 + dx
+                        cy = cy0 + dy
+                        cz = cz0 + dz
+                        if g.per[0] or g.one[0]:
+                            if 2 * abs(dx) > n0 and n0 > 1:
+                                continue      # seen from the other side
+                            cx %= n0
+                        elif cx < 0 or cx >= n0:
+                            continue
+                        if g.per[1] or g.one[1]:
+                            if 2 * abs(dy) > n1 and n1 > 1:
+                                continue
+                            cy %= n1
+                        elif cy < 0 or cy >= n1:
+                            continue
+                        if g.per[2] or g.one[2]:
+                            if 2 * abs(dz) > n2 and n2 > 1:
+                                continue
+                            cz %= n2
+                        elif cz < 0 or cz >= n2:
+                            continue
+                        kk = (cx * n1 + cy) * n2 + cz
+                        for q in range(g.cell_start[kk], g.cell_start[kk + 1]):
+                            j = g.cell_items[q]
+                            if j == i:
+                                continue
+                            d0 = minimum_image(p[j, 0] - p[i, 0], periods[0])
+                            d1 = minimum_image(p[j, 1] - p[i, 1], periods[1])
+                            d2 = minimum_image(p[j, 2] - p[i, 2], periods[2])
+                            r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                            if found < k or r < dist[i, k - 1]:
+                                # insertion into the sorted row (a point seen twice through small periods once)
+                                dup = False
+                                for m in range(min(found, k)):
+                                    if nbr[i, m] == j:
+                                        dup = True
+                                if dup:
+                                    continue
+                                m = min(found, k - 1)
+                                while m > 0 and dist[i, m - 1] > r:
+                                    dist[i, m] = dist[i, m - 1]
+                                    nbr[i, m] = nbr[i, m - 1]
+                                    m -= 1
+                                dist[i, m] = r
+                                nbr[i, m] = j
+                                found += 1
+            # every point not yet scanned lies further than shell cells (minus the position within i's cell)
+            if found >= k and dist[i, k - 1] <= shell * width:
+                break
+    return nbr, dist

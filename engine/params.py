@@ -14,7 +14,28 @@ DRAG_LAWS = ("schiller-naumann", "stokes", "none")
 DRAG_REFRESH = ("error-bound", "eddies-and-collisions")
 EDDY_STARTS = ("stationary", "synchronised")
 CONTACT_SOLVERS = ("auto", "root-search")
+COLLISION_DETECTION = ("exact", "stepped")
 TURBULENCE_MODELS = ("decaying", "homogeneous")
+
+
+def parse_neighbour_rule(rule: str):
+    """("k", k) | ("r", factor) | ("reach", 0) from a Params.collision_neighbours string; ValueError if malformed."""
+    text = str(rule).strip()
+    if text == "reach":
+        return "reach", 0.0
+    try:
+        if text.startswith("k"):
+            k = int(text[1:])
+            if k >= 1:
+                return "k", float(k)
+        elif text.startswith("r"):
+            factor = float(text[1:])
+            if math.isfinite(factor) and factor >= 1.0:
+                return "r", factor
+    except ValueError:
+        pass
+    raise ValueError(f"Params.collision_neighbours = {rule!r}: must be 'reach' (sigma + v_max dt), 'k<N>' (the N "
+                     f"nearest, N >= 1, e.g. 'k6') or 'r<x>' (within x sigma, x >= 1, e.g. 'r1.1')")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +88,15 @@ class Params:
         contact_solver: "auto" (contact times in closed form wherever a pair's relative motion is straight: the same
             acceleration without drag, or the same tau and terminal velocity with drag; the safe root search where it
             is curved) or "root-search" (the root search for every pair; the same contacts, for checks).
+        collision_detection: "exact" (default: every contact on the exact trajectories, in time order) or "stepped"
+            (the paper's method, an approximation: fixed steps of collision_step, neighbours from a cell list
+            refreshed every step by the rule collision_neighbours, contact times on straight lines with the
+            velocities at the step start; contacts a step misses show as overlaps, counted in
+            Simulation.counters["missed_overlaps"]; engine/stepped.py).
+        collision_step: s, the step of the stepped detection.
+        collision_neighbours: the stepped detection's neighbour rule: "reach" (within sigma + v_max dt, v_max twice
+            the largest speed relative to the puff: every pair that can meet on straight lines in the step), "k<N>"
+            (each particle's N nearest, e.g. "k6"), "r<x>" (within x sigma, e.g. "r1.1").
         collision_block: s, the longest time window over which candidate pairs are found at once (the engine adapts
             the window to the work below this; a speed setting: results do not depend on it beyond round-off).
         record_collisions: keep a log (time, i, j) of every collision.
@@ -111,6 +141,9 @@ class Params:
     inelastic_threshold: float = 1e-7
     contact_duration: float = 1e-5
     contact_solver: str = "auto"
+    collision_detection: str = "exact"
+    collision_step: float = 1e-4
+    collision_neighbours: str = "reach"
     collision_block: float = 4e-3
     # --- observation
     sample_interval: float = 1e-3
@@ -160,6 +193,11 @@ class Params:
         need(self.eddy_start in EDDY_STARTS, "eddy_start", f"one of {EDDY_STARTS}")
         finite("drag_tolerance", 0.0, 0.5, lo_open=True)
         need(self.contact_solver in CONTACT_SOLVERS, "contact_solver", f"one of {CONTACT_SOLVERS}")
+        need(self.collision_detection in COLLISION_DETECTION, "collision_detection", f"one of {COLLISION_DETECTION}")
+        finite("collision_step", 0.0, lo_open=True)
+        need(isinstance(self.collision_neighbours, str), "collision_neighbours",
+             "'reach', 'k<N>' (the N nearest) or 'r<x>' (within x sigma)")
+        parse_neighbour_rule(self.collision_neighbours)
         need(self.turbulence_model in TURBULENCE_MODELS, "turbulence_model", f"one of {TURBULENCE_MODELS}")
         for flag in ("turbulence", "collisions", "record_collisions", "eddy_crossing", "rotation"):
             need(isinstance(getattr(self, flag), bool), flag, "True or False")

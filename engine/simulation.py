@@ -101,7 +101,10 @@ class Simulation:
         bad = start_particles(state.F, state.I, state.key, self._phys)
         if bad >= 0:
             raise ValueError(self._undefined_turbulence(bad))
-        if params.collisions:
+        if params.collisions and params.collision_detection == "stepped":
+            from .stepped import SteppedCollider
+            self._collider = SteppedCollider(self)
+        elif params.collisions:
             from .collisions import Collider
             self._collider = Collider(self)
         self.advance(0.0)

@@ -66,7 +66,8 @@ def test_drag_refresh_error_falls_at_first_order(report):
     assert set(results["species"]) == set(SNYDER_LUMLEY)
     for name, s in results["species"].items():
         assert s["same_fluid_velocity"], name
-        rows = s["rows"]
+        bound = [r for r in s["rows"] if r["error_bound"]]
+        rows = [r for r in s["rows"] if not r["error_bound"]]
         assert rows[0]["interval_s"] is None
         # shrinking h never makes it worse; once h is shorter than the eddy lifetime it makes it strictly better
         for a, b in zip(rows, rows[1:]):
@@ -86,6 +87,13 @@ def test_drag_refresh_error_falls_at_first_order(report):
         # the refreshes it costs are the ones the interval asks for
         assert rows[0]["refreshes_per_particle"] == 0
         assert rows[-1]["refreshes_per_particle"] > rows[-2]["refreshes_per_particle"] > 0
+        # the error bound: a tighter tolerance is never less accurate, and never cheaper in refreshes; its velocity
+        # error stays below the paper's choice (which holds f for a whole eddy)
+        bound.sort(key=lambda r: -r["tolerance"])
+        for a, b in zip(bound, bound[1:]):
+            assert b["max_dv"] <= a["max_dv"] * (1 + 1e-9), (name, a["setting"], b["setting"])
+            assert b["refreshes_per_particle"] >= a["refreshes_per_particle"], (name, a["setting"], b["setting"])
+        assert bound[-1]["max_dv"] <= rows[0]["max_dv"], name
 
 
 def test_unknown_section_is_a_clear_error(tmp_path, capsys):

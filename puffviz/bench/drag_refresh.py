@@ -133,10 +133,12 @@ def section_drag_refresh(cfg: Config) -> SectionResult:
     lifetime = turb["T_I"]
     t_end = 0.1 if cfg.quick else load_scene("copper").end_time()
     fractions = [None, 1.0, 0.25, 1 / 16, 1 / 64] if cfg.quick else [None, 4.0, 1.0, 0.25, 1 / 16, 1 / 64]
+    # eddies change at known times (a synchronised start), so that the reference can be given the same sequence
     params0 = base.replace(turbulence_model="homogeneous", eddy_crossing=False,
                            homogeneous_variance_lateral=turb["var_lat"],
                            homogeneous_variance_streamwise=turb["var_str"], homogeneous_eddy_lifetime=lifetime,
-                           sample_interval=t_end)
+                           sample_interval=t_end, eddy_start="synchronised", drag_refresh="eddies-and-collisions")
+    tolerances = [0.016, base.drag_tolerance] if cfg.quick else [0.064, 0.016, base.drag_tolerance, 0.001]
     # observation times: every eddy boundary (accumulated as the engine does, t_k = t_(k-1) + T) and each midpoint
     bounds = [0.0]
     while bounds[-1] + lifetime < t_end:
@@ -156,10 +158,14 @@ def section_drag_refresh(cfg: Config) -> SectionResult:
         v0 = np.tile(v_start, (n, 1))
         # the fluid velocity sequence: from the paper's setting (None), read at the midpoints, where it is the
         # value held on the whole interval [t_m, t_(m+1)) (all particles change eddies at the same times)
+        # the settings: the paper's (refresh at eddy changes only: None), fixed intervals h (fractions of tau_St),
+        # and the error bound at several tolerances (keyed by the string "tol=...")
         settings = []
         for frac in fractions:
             h = None if frac is None else frac * tau_st
             settings.append((frac, h, params0.replace(drag_refresh_interval=h)))
+        for tol in tolerances:
+            settings.append((f"tol={tol:g}", None, params0.replace(drag_refresh="error-bound", drag_tolerance=tol)))
         runs = {}
         for frac, h, p in settings:
             runs[frac] = _engine_path(p, x0, v0, d, rho_p, times, seed)
@@ -168,7 +174,7 @@ def section_drag_refresh(cfg: Config) -> SectionResult:
         uf_seen = runs[None][2]
         uf_held = uf_seen[1:]
         _check_sequence(times, bounds, uf_held)
-        same_u = all(np.array_equal(runs[f][2], uf_seen) for f in fractions)
+        same_u = all(np.array_equal(runs[f][2], uf_seen) for f, _, _ in settings)
         log(f"  drag-refresh: {name}: reference (solve_ivp DOP853, {len(times) - 1} intervals, {n} particles)")
         Xr, Ur, ref_s = _reference(times, x0, v0, uf_held, d, rho_p, base, 1e-12)
         Xc, Uc, _ = _reference(times, x0, v0, uf_held, d, rho_p, base, 1e-10)
@@ -176,7 +182,7 @@ def section_drag_refresh(cfg: Config) -> SectionResult:
         floor_v = float(np.abs(Uc - Ur).max())
         # engine cost: n_time particles from build to t_end, settings interleaved, median of repeats
         # (one numba thread: the cost of the work itself, not of waiting for a second thread on a shared machine)
-        t_runs = {f: [] for f in fractions}
+        t_runs = {f: [] for f, _, _ in settings}
         threads = numba.get_num_threads()
         numba.set_num_threads(1)
         try:
@@ -191,8 +197,11 @@ def section_drag_refresh(cfg: Config) -> SectionResult:
             ex = np.sqrt(((X - Xr) ** 2).sum(axis=2))
             ex_lat = np.sqrt(((X - Xr)[..., [0, 2]] ** 2).sum(axis=2))
             ev = np.sqrt(((U - Ur) ** 2).sum(axis=2))
+            bound = isinstance(frac, str)
             rows.append({
-                "setting": "None" if frac is None else _frac_label(frac), "fraction": frac,
+                "setting": frac if bound else ("None" if frac is None else _frac_label(frac)),
+                "fraction": None if bound else frac, "error_bound": bound,
+                "tolerance": p.drag_tolerance if bound else None,
                 "interval_s": h, "effective_interval_s": lifetime if h is None else min(h, lifetime),
                 "max_dx": float(ex.max()), "rms_dx": float(np.sqrt((ex ** 2).mean())),
                 "max_dx_lateral": float(ex_lat.max()), "rms_dx_lateral": float(np.sqrt((ex_lat ** 2).mean())),
@@ -223,7 +232,8 @@ def _frac_label(frac: float) -> str:
 def _orders(rows) -> list:
     """Observed order p between consecutive refresh settings (max errors): e ∝ h^p."""
     out = []
-    fine = [r for r in rows if r["interval_s"] is not None and r["interval_s"] < r["effective_interval_s"] * 1.0000001
+    fine = [r for r in rows if not r.get("error_bound") and r["interval_s"] is not None
+            and r["interval_s"] < r["effective_interval_s"] * 1.0000001
             and r["interval_s"] < 0.5 * rows[0]["effective_interval_s"]]
     for a, b in zip(fine, fine[1:]):
         ratio = a["interval_s"] / b["interval_s"]
@@ -237,8 +247,11 @@ def _drag_markdown(cfg, sp, turb, turb171, y_over_m, lifetime, t_end, n, n_time,
     md = []
     md.append(
         "The engine's exact-exponential step holds the drag factor f = 1 + 0.15 Re_p^0.687 fixed between drag "
-        "evaluations; `Params.drag_refresh_interval` = h re-evaluates it at least every h (None: only at eddy changes, "
-        "the paper's choice). The reference is eq. 1 with f evaluated continuously, integrated by "
+        "evaluations. The default, `Params.drag_refresh = \"error-bound\"`, re-evaluates it whenever f at the "
+        "particle's slip has drifted by `drag_tolerance` (0.004) from the f in use (a time found in closed form along "
+        "the trajectory); the rows 'error bound' show it at several tolerances. The other rows use the paper's rule, "
+        "f only at eddy changes (`drag_refresh = \"eddies-and-collisions\"`, row None), with "
+        "`Params.drag_refresh_interval` = h re-evaluating it at least every h besides. The reference is eq. 1 with f evaluated continuously, integrated by "
         "`scipy.integrate.solve_ivp` (DOP853, rtol = 1e-12, atol = 1e-15), restarted at every jump of the fluid "
         "velocity. τ below is each species' Stokes time ρ_p d²/(18 μ).\n\n"
         "**Same fluid-velocity sequence for both.** The comparison uses `turbulence_model = \"homogeneous\"` with "
@@ -274,8 +287,12 @@ def _drag_markdown(cfg, sp, turb, turb171, y_over_m, lifetime, t_end, n, n_time,
                   f"|Δv| {s['reference_floor_dv']:.2g} m/s)\n")
         rows = []
         for r in s["rows"]:
-            h = ("None (eddy changes only)" if r["interval_s"] is None
-                 else f"{r['setting']} = {r['interval_s'] * 1e3:.4g} ms")
+            if r.get("error_bound"):
+                h = f"error bound, drag_tolerance = {r['tolerance']:g}" + (" (default)" if r["tolerance"] == 0.004
+                                                                            else "")
+            else:
+                h = ("None (eddy changes only, the paper's)" if r["interval_s"] is None
+                     else f"{r['setting']} = {r['interval_s'] * 1e3:.4g} ms")
             rows.append([h, f"{r['max_dx'] * 1e6:.3g}", f"{r['rms_dx'] * 1e6:.3g}",
                          f"{r['max_dx_lateral'] * 1e6:.3g}", f"{r['rms_dx_lateral'] * 1e6:.3g}",
                          f"{r['max_dv'] * 1e3:.3g}",
@@ -286,7 +303,7 @@ def _drag_markdown(cfg, sp, turb, turb171, y_over_m, lifetime, t_end, n, n_time,
                           "max |Δv| mm/s", "RMS |Δv| mm/s",
                           "max |Δv| / v_t", "refreshes / particle", "µs / particle",
                           f"run ms ({n_time} p., 1 thread)"], rows))
-        fin = s["rows"][-1]
+        fin = [r for r in s["rows"] if not r.get("error_bound")][-1]
         e_fin = fin["max_dv"] / s["terminal_velocity"]
         if fin["interval_s"] is not None and e_fin < 0.01 and s["orders"]:
             h1 = fin["interval_s"] * 0.01 / e_fin   # first order: e ∝ h
@@ -307,6 +324,7 @@ def _plot_drag(path: Path, sp, lifetime, n_time) -> str:
     (ax_xt, ax_vt), (ax_ve, ax_o) = axes
     for k, (name, s) in enumerate(sp.items()):
         rows = s["rows"]
+        intervals = [r for r in rows if not r.get("error_bound")]
         c = species_color(name.replace("-", " "), k)
         t_med = np.array([r["time"]["median"] for r in rows]) / n_time * 1e6
         t_lo = np.array([r["time"]["min"] for r in rows]) / n_time * 1e6
@@ -314,7 +332,8 @@ def _plot_drag(path: Path, sp, lifetime, n_time) -> str:
         work = np.array([r["eddies_per_particle"] + r["refreshes_per_particle"] for r in rows])
         dx = np.array([r["max_dx"] for r in rows]) * 1e6
         dv = np.array([r["max_dv"] for r in rows]) * 1e3
-        hrel = np.array([r["effective_interval_s"] / s["tau_stokes"] for r in rows])
+        hrel = np.array([r["effective_interval_s"] / s["tau_stokes"] for r in intervals])
+        dv_int = np.array([r["max_dv"] for r in intervals]) * 1e3
         for ax, xs, e in ((ax_xt, t_med, dx), (ax_vt, t_med, dv), (ax_ve, work, dv)):
             ax.loglog(xs, e, "o-", color=c, label=name)
             ax.loglog(xs[:1], e[:1], "s", color=c, ms=10, mfc="none")
@@ -322,11 +341,12 @@ def _plot_drag(path: Path, sp, lifetime, n_time) -> str:
                 ax.annotate(r["setting"], (xc, ye), textcoords="offset points", xytext=(5, 3), fontsize=7, color=c)
         for ax, e in ((ax_xt, dx), (ax_vt, dv)):
             ax.errorbar(t_med, e, xerr=[t_med - t_lo, t_hi - t_med], fmt="none", ecolor=c, alpha=0.5, capsize=2)
-        ax_o.loglog(hrel, dv / 1e3 / s["terminal_velocity"], "o-", color=c, label=name)
-        ax_o.loglog(hrel[:1], dv[:1] / 1e3 / s["terminal_velocity"], "s", color=c, ms=10, mfc="none")
+        ax_o.loglog(hrel, dv_int / 1e3 / s["terminal_velocity"], "o-", color=c, label=name)
+        ax_o.loglog(hrel[:1], dv_int[:1] / 1e3 / s["terminal_velocity"], "s", color=c, ms=10, mfc="none")
     # first-order guide through the finest point of the species with the largest error there
-    name = max(sp, key=lambda k: sp[k]["rows"][-1]["max_dv"] / sp[k]["terminal_velocity"])
-    r = sp[name]["rows"][-1]
+    last = {k: [r for r in sp[k]["rows"] if not r.get("error_bound")][-1] for k in sp}
+    name = max(sp, key=lambda k: last[k]["max_dv"] / sp[k]["terminal_velocity"])
+    r = last[name]
     h0 = r["effective_interval_s"] / sp[name]["tau_stokes"]
     e0 = 2.0 * r["max_dv"] / sp[name]["terminal_velocity"]
     hs = np.array([h0, h0 * 64])

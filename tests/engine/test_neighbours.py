@@ -156,3 +156,31 @@ def test_pairs_within_is_the_same_search_in_one_call():
         got = set(zip(np.minimum(pi, pj).tolist(), np.maximum(pi, pj).tolist()))
         assert len(got) == len(pi)
         assert got == all_pairs(p, extent, periods)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_k_nearest_against_numpy(seed):
+    """engine.neighbours.k_nearest (the stepped collision detection's "k nearest" rule) against a full distance
+    matrix: the same neighbour sets (ties aside: distances are random floats) and distances, for boxes periodic in
+    none, some or all axes, and cells smaller and larger than the k-th neighbour distance."""
+    from engine.neighbours import k_nearest
+
+    rng = np.random.default_rng(200 + seed)
+    for trial in range(12):
+        n = int(rng.integers(15, 400))
+        side = rng.uniform(1.0, 3.0)
+        periods = np.array([side if rng.random() < 0.6 else 0.0, side if rng.random() < 0.5 else 0.0,
+                            side if rng.random() < 0.6 else 0.0])
+        p = rng.uniform(0, side, (n, 3))
+        k = int(rng.choice([1, 2, 6, 12]))
+        cell = side * rng.uniform(0.05, 0.4)
+        nbr, dist = k_nearest(p, k, periods, cell)
+        d = p[None, :, :] - p[:, None, :]
+        for c in range(3):
+            if periods[c] > 0:
+                d[..., c] -= periods[c] * np.round(d[..., c] / periods[c])
+        r = np.sqrt((d ** 2).sum(-1))
+        np.fill_diagonal(r, np.inf)
+        want = np.argsort(r, axis=1)[:, :k]
+        assert np.array_equal(np.sort(nbr, axis=1), np.sort(want, axis=1)), f"trial {trial}: other neighbours"
+        np.testing.assert_allclose(dist, np.take_along_axis(r, want, axis=1), rtol=1e-12)
