@@ -126,10 +126,10 @@ class Params:
     # --- turbulence
     turbulence_model: str = "decaying"
     grid_mesh: float = 0.0254
-    decay_lateral: float = 48.253319025763986
-    decay_streamwise: float = 40.21109918813666
-    decay_origin: float = -2.984375
-    decay_exponent: float = 1.0025
+    decay_lateral: float = 48.55262125738994
+    decay_streamwise: float = 40.460517714491615
+    decay_origin: float = 0.3017578125
+    decay_exponent: float = 1.0
     eddy_time_constant: float = 0.3
     eddy_crossing: bool = True
     eddy_start: str = "stationary"

@@ -6,7 +6,7 @@ run computed afresh (new output folder each time). Configurations, each a LocalC
 
     1 worker x 1 numba thread     the baseline
     2 workers x 1 numba thread    one process per core: the speed-up a sweep is for
-    1 worker x 2 numba threads    the alternative use of two cores: parallel loops inside each run
+    1 worker x 2 numba threads    the alternative use of two cores: the engine splits each run over two threads
     2 workers x 2 numba threads   oversubscribed (4 threads on 2 cores)
 
 and, in this process without Dask, the same runs one after another on 1 numba thread (what Dask adds to that is

@@ -27,7 +27,7 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true", help="a fast, low-accuracy run (few particles, coarse search)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also write a PNG of model against data")
     p.add_argument("--threads", type=positive_int, default=1,
-                   help="numba threads (default 1: on a busy machine the engine's parallel loops slow down badly)")
+                   help="engine threads per run (default 1: the fit runs many small runs one after another)")
     p.set_defaults(func=cmd_calibrate)
 
 
