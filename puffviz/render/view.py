@@ -97,6 +97,8 @@ class _Viewport:
         self.gauge_marker_points = None
         self.axes = None
         self.stats = None
+        self.species_key = None     # the species array last set (they do not change within a run)
+        self.speed_time = None      # time of the snapshot whose speeds are set
 
 
 def nice_step(span: float, target: int = 4) -> float:
@@ -222,6 +224,8 @@ class PuffView:
     antialias : multisample anti-aliasing (off by default: on a software renderer it costs several times the frame).
     gradient : a dark vertical gradient behind the scene instead of a solid colour (slower).
     n_particles : particles to allocate for before the first update (any update may change the count).
+    spheres : draw the points as small shaded spheres (default); False draws flat round-less points, which costs
+        about two thirds as much per particle on a software renderer (the app uses them for very large puffs).
     """
 
     def __init__(self, scene=None, *, title: str | None = None, grid_mesh: float | None = None,
@@ -231,7 +235,8 @@ class PuffView:
                  color_by: str = "collisions", max_collisions: int = 10, point_size: float | None = None,
                  follow: bool = True, azimuth: float = 35.0, elevation: float = 12.0, zoom: float = 1.0,
                  show_axes: bool = True, show_gauge: bool = True, show_stations: bool = True,
-                 antialias: bool = False, gradient: bool = False, off_screen: bool = True, n_particles: int = 1):
+                 antialias: bool = False, gradient: bool = False, off_screen: bool = True, n_particles: int = 1,
+                 spheres: bool = True):
         import pyvista as pv
 
         self._pv = pv
@@ -271,6 +276,7 @@ class PuffView:
         self.elevation = float(elevation)
         self.zoom = float(zoom)
         self.show_axes, self.show_gauge, self.show_stations = bool(show_axes), bool(show_gauge), bool(show_stations)
+        self.spheres = bool(spheres)
         self._font = _font_file()
         self._bold_font = _font_file(bold=True)
         self._speed_top = 0.0
@@ -282,7 +288,7 @@ class PuffView:
         theme.multi_samples = 4 if antialias else 0
         theme.anti_aliasing = "msaa" if antialias else None
         theme.font.color = TEXT_COLOR
-        theme.render_points_as_spheres = True
+        theme.render_points_as_spheres = self.spheres
         shape = (1, 2) if compare else (1, 1)
         # one headlight instead of pyvista's five-light kit: the spheres keep their shading, and the points' fragment
         # shader (the largest part of a frame) runs about a third faster
@@ -341,7 +347,7 @@ class PuffView:
         for name in COLOR_BY:
             vp.mesh.point_data[name] = np.zeros(max(1, n), np.float32)
         vp.actor = self.plotter.add_mesh(vp.mesh, scalars="collisions", point_size=self.point_size,
-                                         render_points_as_spheres=True, show_scalar_bar=False,
+                                         render_points_as_spheres=self.spheres, show_scalar_bar=False,
                                          lighting=True, ambient=0.35, diffuse=0.75, specular=0.2,
                                          reset_camera=False, name=f"puff-{index}")
         # stations: a translucent horizontal unit square at y, scaled and moved laterally with the puff
@@ -505,6 +511,9 @@ class PuffView:
         if color_by not in COLOR_BY:
             raise ValueError(f"color_by must be one of {', '.join(COLOR_BY)}, got {color_by!r}")
         self.color_by = color_by
+        if color_by == "speed":
+            for vp in self.views:
+                self._set_speed(vp)
         self._apply_color_by()
 
     def _apply_color_by(self) -> None:
@@ -583,19 +592,40 @@ class PuffView:
         if vp.mesh.n_points != n:
             fresh = pv.PolyData(np.zeros((n, 3), np.float32))
             vp.mesh.copy_from(fresh)
+            vp.species_key = None
         vp.mesh.points = (pos * CM).astype(np.float32)
-        # speed relative to the mean velocity of the particle's own species (a mixture's species drift apart)
-        rel = np.empty(n)
-        for k in np.unique(species):
-            sel = species == k
-            rel[sel] = np.linalg.norm(vel[sel] - vel[sel].mean(axis=0), axis=1) * CM
         vp.mesh.point_data["collisions"] = np.minimum(count, self.max_collisions).astype(np.float32)
-        vp.mesh.point_data["speed"] = rel.astype(np.float32)
-        vp.mesh.point_data["species"] = species.astype(np.float32)
+        if vp.species_key is None or vp.species_key[0] is not species and not np.array_equal(vp.species_key[1],
+                                                                                              species):
+            vp.mesh.point_data["species"] = species.astype(np.float32)
+            vp.species_key = (species, species.copy())
         vp.snapshot = snap
+        vp.speed_time = None
+        if self.color_by == "speed":
+            self._set_speed(vp)
         vp.stats = dict(centre=pos.mean(axis=0) * CM, sigma=pos.std(axis=0) * CM, time=float(snap.time),
                         collisions=binary_collisions(snap), n=n)
-        top = float(np.percentile(rel, 99)) if n > 1 else float(rel.max())
+
+    def _set_speed(self, vp: _Viewport) -> None:
+        """The speed colours of a viewport's snapshot (computed only while colouring by speed)."""
+        snap = vp.snapshot
+        if snap is None or vp.speed_time == float(snap.time):
+            return
+        vel = np.asarray(snap.velocity, dtype=np.float64)
+        n = vel.shape[0]
+        species = np.asarray(getattr(snap, "species", np.zeros(n, np.int64)))
+        # speed relative to the mean velocity of the particle's own species (a mixture's species drift apart)
+        kinds = np.unique(species)
+        if len(kinds) == 1:
+            rel = np.linalg.norm(vel - vel.mean(axis=0), axis=1) * CM
+        else:
+            rel = np.empty(n)
+            for k in kinds:
+                sel = species == k
+                rel[sel] = np.linalg.norm(vel[sel] - vel[sel].mean(axis=0), axis=1) * CM
+        vp.mesh.point_data["speed"] = rel.astype(np.float32)
+        vp.speed_time = float(snap.time)
+        top = float(np.partition(rel, int(0.99 * (n - 1)))[int(0.99 * (n - 1))]) if n > 1 else float(rel.max())
         if top > self._speed_top:
             self._speed_top = self._nice_ceiling(top)
 
@@ -700,6 +730,10 @@ class PuffView:
     def screenshot(self) -> np.ndarray:
         """Render and read back the window: (height, width, 3) uint8 RGB."""
         self.render()
+        return self.read()
+
+    def read(self) -> np.ndarray:
+        """Read back what the last :meth:`render` drew: (height, width, 3) uint8 RGB."""
         return np.ascontiguousarray(np.asarray(self.plotter.image)[..., :3])
 
     def encode(self, fmt: str = "PNG", quality: int = 85) -> bytes:
