@@ -115,7 +115,7 @@ def test_plots_equal_the_engine_statistics(make_app):
     """The plotted <X²>, <u_p²> (cm², cm²/s²) and R11 equal the engine's statistics at the same times: the plot data
     are the engine's numbers converted to plot units (so compared to 1e-12 relative), and R11 of a station appears
     only once the puff has passed it."""
-    app = make_app(particles=300, speed=1000.0)
+    app = make_app(particles=300, speed=200.0)
     app.wait_for_frame(60)
     app.play()
     frame = app.wait_for_frame(120, lambda f: f.time > 0.095)   # past y/M = 41 (about 80 ms)

@@ -27,7 +27,7 @@ APP_FILE = Path(__file__).resolve().parents[1] / "apps" / "puff.py"
 pytestmark = pytest.mark.skipif(chromium_executable() is None, reason="Chromium is not installed "
                                 "(.ci/run installs Debian's chromium)")
 
-SMALL = "scene=classroom-puff&particles=600"
+SMALL = "scene=classroom-puff&particles=600&speed=100"
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +120,7 @@ def test_play_changes_the_view_and_the_plots(server, browser, tmp_path):
 
 
 def test_scene_switch_and_collision_toggle_reach_the_engine(server, browser, tmp_path):
-    page, probe = open_page(browser, f"{server}?scene=classroom-puff&particles=700")
+    page, probe = open_page(browser, f"{server}?scene=classroom-puff&particles=700&speed=100")
     (app,) = wait_for_sessions(700)
     first = probe.readout()
     page.locator(".puff-w-collisions input").first.click()
@@ -157,7 +157,7 @@ def wait_for_sessions(particles, n=1, timeout=20):
 def test_three_tabs_are_independent_and_closing_one_stops_its_work(server, browser, tmp_path):
     pages = []
     for n in (301, 302, 303):
-        pages.append(open_page(browser, f"{server}?scene=classroom-puff&particles={n}"))
+        pages.append(open_page(browser, f"{server}?scene=classroom-puff&particles={n}&speed=100"))
     apps = [wait_for_sessions(n)[0] for n in (301, 302, 303)]
     assert len({id(a.worker) for a in apps}) == 3
     assert [a.worker.puffs.sims[0].n_particles for a in apps] == [301, 302, 303]

@@ -40,9 +40,12 @@ from ..scenes import SceneError, list_scenes, load_scene
 from ..units import MS
 from .orbit import DRAG_DEGREES_PER_PIXEL, WHEEL_ZOOM_PER_UNIT, OrbitImage
 from .plots import Plots
-from .worker import DEFAULT_SCENE, RATE_WINDOW, VIEW_SIZE, Frame, PuffWorker, RunConfig, ViewConfig
+from .plots import GasPlots
+from .worker import (DEFAULT_SCENE, MAX_SPEED, RATE_WINDOW, VIEW_SIZE, Frame, PuffWorker, RunConfig, ViewConfig)
 
-PULL_PERIOD_MS = 20            # the page takes the latest frame this often (four times the frame rate)
+PULL_PERIOD_MS = 10            # the page takes the latest frame this often (three times the frame rate)
+PLOT_PERIOD = 0.25             # s: the plots follow the picture at most this often while running (and at every
+                               # pause, end and new run): a plot redraw costs the browser more than a picture
 MAX_PARTICLES = 100_000
 _LIVE = weakref.WeakSet()
 
@@ -92,9 +95,9 @@ class PuffApp(pn.viewable.Viewer):
     tangential_restitution = param.Number(default=1.0, bounds=(-1.0, 1.0), step=0.05,
                                           doc="β, tangential restitution (+1 rough, -1 smooth, 0 sticking)")
     seed = param.Integer(default=0, bounds=(0, 2 ** 31 - 1), doc="random seed")
-    speed = param.Number(default=100.0, bounds=(1.0, 1000.0), step=1.0,
-                         doc="simulation speed: simulated ms per second of wall time, at most (the engine's own "
-                             "pace caps it so that the view keeps updating)")
+    speed = param.Number(default=MAX_SPEED, bounds=(1.0, MAX_SPEED), step=1.0,
+                         doc="simulation speed: simulated ms per second of wall time; the top of the scale runs as "
+                             "fast as the engine can; below it, slow motion, at the same picture rate")
     color_by = param.Selector(default="collisions", objects=list(COLOR_BY), doc="particle colour")
     azimuth = param.Number(default=35.0, bounds=(-180.0, 180.0), step=5.0, doc="camera azimuth, degrees")
     elevation = param.Number(default=12.0, bounds=(-80.0, 80.0), step=5.0, doc="camera elevation, degrees")
@@ -116,6 +119,8 @@ class PuffApp(pn.viewable.Viewer):
         self._shown_run = None
         self._frame = None
         self._frames_shown = []         # wall times of frames put on the page
+        self._plots_at = 0.0            # wall time of the last plot update
+        self._progress_text = None
         self._callback = None
         self._closed = False
         self._served = bool(pn.state.served)     # (inspects the call stack: slow, asked once)
@@ -229,7 +234,8 @@ class PuffApp(pn.viewable.Viewer):
                                                                label="β, tangential restitution",
                                                                sizing_mode="stretch_width"),
             "seed": W.IntInput.from_param(self.param.seed, label="Seed", sizing_mode="stretch_width"),
-            "speed": W.FloatSlider.from_param(self.param.speed, label="Simulation speed (simulated ms per s)",
+            "speed": W.FloatSlider.from_param(self.param.speed, label="Simulation speed (simulated ms per s; "
+                                              f"{MAX_SPEED:g}: full speed)",
                                               sizing_mode="stretch_width"),
             "color_by": W.RadioButtonGroup.from_param(self.param.color_by, label="Colour by",
                                                       sizing_mode="stretch_width"),
@@ -259,6 +265,8 @@ class PuffApp(pn.viewable.Viewer):
                                     stylesheets=[_READOUT_CSS], name="readout", css_classes=["puff-readout"])
         self.alert = pn.pane.Alert("", alert_type="danger", visible=False, sizing_mode="stretch_width",
                                    css_classes=["puff-alert"])
+        self.progress = pn.pane.Alert("", alert_type="info", visible=False, sizing_mode="stretch_width",
+                                      css_classes=["puff-progress"])
         self.sidebar = pn.Column(
             pn.pane.Markdown("#### Run", margin=(0, 5)),
             pn.Row(self._play_widget, self._step_widget, self._reset_widget, sizing_mode="stretch_width"),
@@ -274,7 +282,7 @@ class PuffApp(pn.viewable.Viewer):
         self.image.param.watch(self._dragged, ["drag"])
         self.image.param.watch(self._wheeled, ["wheel"])
         self.plot_row = pn.Row(sizing_mode="stretch_width", name="plots")
-        self.main = pn.Column(self.alert, pn.Row(self.image, sizing_mode="stretch_width"),
+        self.main = pn.Column(self.alert, self.progress, pn.Row(self.image, sizing_mode="stretch_width"),
                               self.readout, self.plot_row, sizing_mode="stretch_width", name="main")
 
     def __panel__(self):
@@ -317,7 +325,8 @@ class PuffApp(pn.viewable.Viewer):
 
     # -------------------------------------------------------------- refresh (the session's event loop)
     def refresh(self) -> Frame | None:
-        """Put the worker's latest frame on the page: picture, readouts and new plot data, in one message."""
+        """Put the worker's latest frame on the page: the picture and readouts, and (at most every PLOT_PERIOD while
+        running, and at once at a pause, the end or a new run) the new plot data, in one message."""
         frame = self.worker.take()
         if frame is None:
             return None
@@ -330,17 +339,29 @@ class PuffApp(pn.viewable.Viewer):
             return frame
         with pn.io.hold():
             now = time.perf_counter()
-            if frame.run_id != self._shown_run:
-                self._new_plots(frame)
-            self._plots.update(frame, self._sl_points)
-            self.image.src = "data:image/jpeg;base64," + base64.b64encode(frame.jpeg).decode("ascii")
-            self._frames_shown.append(now)
+            if frame.progress != self._progress_text:
+                self._progress_text = frame.progress
+                self.progress.object = frame.progress or ""
+                self.progress.visible = frame.progress is not None
+            plots_due = False
+            if frame.statistics is not None:
+                if frame.run_id != self._shown_run:
+                    self._new_plots(frame)
+                    plots_due = True
+                plots_due = (plots_due or not frame.running or frame.finished
+                             or now - self._plots_at >= PLOT_PERIOD)
+                if plots_due:
+                    self._plots.update(frame, self._sl_points)
+                    self._plots_at = now
+            if frame.jpeg is not None:
+                self.image.src = "data:image/jpeg;base64," + base64.b64encode(frame.jpeg).decode("ascii")
+                self._frames_shown.append(now)
             while self._frames_shown and now - self._frames_shown[0] > RATE_WINDOW:
                 self._frames_shown.pop(0)
             self.readout.object = self._readout_html(frame)
             if self.playing and frame.finished:
                 self.playing = False
-        if not self._served:
+        if not self._served and plots_due:
             try:
                 pn.io.push_notebook(*self.plot_row.objects)
             except Exception:  # noqa: BLE001 - not displayed in a notebook
@@ -350,6 +371,12 @@ class PuffApp(pn.viewable.Viewer):
         return frame
 
     def _new_plots(self, frame: Frame) -> None:
+        if frame.gas is not None:
+            self._plots = GasPlots(frame.labels)
+            self._sl_points = None
+            self.plot_row.objects = [pn.pane.Bokeh(f, sizing_mode="stretch_width") for f in self._plots.figures]
+            self._shown_run = frame.run_id
+            return
         with_ref = REFERENCE_SPECIES in [s.lower() for s in frame.species]
         self._sl_points = sl_points() if with_ref else None
         origin = None if self._sl_points is None else self._sl_points.origin_y_over_m
@@ -369,7 +396,9 @@ class PuffApp(pn.viewable.Viewer):
         return (len(f) - 1) / max(f[-1] - f[0], 1e-9)
 
     def _readout_html(self, f: Frame) -> str:
-        if f.finished:
+        if f.progress is not None:
+            status = "preparing"
+        elif f.finished:
             status = "finished"
         elif f.running:
             status = "running"
@@ -379,10 +408,17 @@ class PuffApp(pn.viewable.Viewer):
         head = "".join(f"<th>{c}</th>" for c in cols) if len(cols) > 1 else "<th></th>"
         rows = [("y/M of the puff", [f"{y:.1f}" for y in f.y_over_m]),
                 ("binary collisions", [f"{c:,}" for c in f.collisions])]
+        if f.gas is not None:
+            rows = [("binary collisions", [f"{c:,}" for c in f.collisions]),
+                    ("collisions per particle per s, measured", [_rate(g["measured_rate"]) for g in f.gas]),
+                    ("Enskog's, at the measured temperature", [_rate(g["enskog_rate"]) for g in f.gas]),
+                    ("kT/m from the velocities (cm²/s²)", [f"{g['kt_over_m'] * 1e4:.1f}" for g in f.gas])]
         body = "".join(f"<tr><td>{name}</td>{''.join(f'<td>{v}</td>' for v in vals)}</tr>" for name, vals in rows)
         ev = "—" if f.events_per_s is None else f"{f.events_per_s:,.0f}"
         rate = self.view_rate()
         speed = f"{f.sim_speed * MS:.0f} ms/s" if f.running else "—"
+        if f.running and f.full_speed:
+            speed += " <span class='dim'>(full)</span>"
         cells = [("t", f"{f.time * MS:.1f} ms <span class='dim'>of {f.end_time * MS:.0f}</span>"),
                  ("status", status),
                  ("events/s", ev),
@@ -418,6 +454,10 @@ class PuffApp(pn.viewable.Viewer):
     def frame(self) -> Frame | None:
         """The frame on the page now."""
         return self._frame
+
+
+def _rate(value: float) -> str:
+    return "—" if not math.isfinite(value) else f"{value:.2f}"
 
 
 _READOUT_CSS = """

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..analysis.reference import REFERENCE_SPECIES
 from ..palette import REFERENCE_COLOR, RUN_DASH, species_color, station_color
-from ..units import CM2, MS
+from ..units import CM, CM2, MS
 
 
 class Plots:
@@ -130,3 +130,63 @@ class Plots:
         if sl_points is not None and sl_points.origin_y_over_m is None and self.reference is None:
             self.sl.data = {"t": (sl_points.t * MS).tolist(), "x2": (sl_points.x2 * CM2).tolist()}
             self.reference = 0.0
+
+
+class GasPlots:
+    """The gas lesson's two Bokeh figures: the speed histogram against Maxwell-Boltzmann at the measured
+    temperature, and the measured collision rate against Enskog's over time (one line pair per puff)."""
+
+    def __init__(self, labels):
+        from bokeh.models import ColumnDataSource
+        from bokeh.plotting import figure
+
+        self.labels = list(labels)
+        common = dict(height=300, sizing_mode="stretch_width", toolbar_location="right",
+                      tools="pan,box_zoom,wheel_zoom,reset,save")
+        self.hist = [ColumnDataSource({"left": [], "right": [], "top": []}, name=f"puff-speed-hist-{r}")
+                     for r in range(len(self.labels))]
+        self.curve = [ColumnDataSource({"v": [], "pdf": []}, name=f"puff-maxwell-{r}")
+                      for r in range(len(self.labels))]
+        self.rate = ColumnDataSource({"t": [], **{f"measured_{r}": [] for r in range(len(self.labels))},
+                                      **{f"enskog_{r}": [] for r in range(len(self.labels))}}, name="puff-gas-rate")
+        self.fig_speed = figure(title="Speeds |v − <v>| against Maxwell–Boltzmann at the measured temperature",
+                                x_axis_label="speed (cm/s)", y_axis_label="probability density (s/cm)", **common)
+        self.fig_rate = figure(title="Collisions per particle per second: measured and Enskog's",
+                               x_axis_label="t (ms)", y_axis_label="collisions / (particle s)", **common)
+        several = len(self.labels) > 1
+        for r, lab in enumerate(self.labels):
+            color = station_color(r)
+            suffix = f", {lab}" if several else ""
+            self.fig_speed.quad(left="left", right="right", top="top", bottom=0.0, source=self.hist[r],
+                                fill_color=color, fill_alpha=0.35, line_color=color, legend_label=f"simulation{suffix}")
+            self.fig_speed.line("v", "pdf", source=self.curve[r], color=REFERENCE_COLOR, line_width=2,
+                                line_dash=RUN_DASH.get(lab, "solid") if several else "solid",
+                                legend_label=f"Maxwell–Boltzmann{suffix}")
+            self.fig_rate.line("t", f"measured_{r}", source=self.rate, color=color, line_width=2,
+                               legend_label=f"measured{suffix}")
+            self.fig_rate.line("t", f"enskog_{r}", source=self.rate, color=REFERENCE_COLOR, line_width=2,
+                               line_dash="dashed", legend_label=f"Enskog (Carnahan–Starling g(σ)){suffix}")
+        for fig in (self.fig_speed, self.fig_rate):
+            fig.title.text_font_size = "11pt"
+            fig.min_border_left = 50
+            fig.legend.location = "top_right"
+            fig.legend.label_text_font_size = "9pt"
+            fig.legend.background_fill_alpha = 0.75
+            fig.legend.click_policy = "hide"
+        self.fig_rate.legend.location = "bottom_right"
+        self.figures = [self.fig_speed, self.fig_rate]
+        self.n_rows = 0          # (the interface of Plots)
+
+    def update(self, frame, sl_points=None) -> None:
+        """The histogram and curve of this frame (replaced), and one more point of each rate (streamed)."""
+        row = {"t": [frame.time * MS]}
+        ok = False
+        for r, g in enumerate(frame.gas):
+            edges = np.asarray(g["edges"]) * CM
+            self.hist[r].data = {"left": edges[:-1], "right": edges[1:], "top": np.asarray(g["density"]) / CM}
+            self.curve[r].data = {"v": np.asarray(g["v"]) * CM, "pdf": np.asarray(g["pdf"]) / CM}
+            row[f"measured_{r}"] = [float(g["measured_rate"])]
+            row[f"enskog_{r}"] = [float(g["enskog_rate"])]
+            ok = ok or np.isfinite(g["measured_rate"])
+        if ok:
+            self.rate.stream(row, rollover=5000)

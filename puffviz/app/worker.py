@@ -1,43 +1,86 @@
-"""The app's worker: one thread per session that owns its simulations and its 3-D view.
+"""The app's worker: one engine thread per session, pictures drawn on the process's drawing thread.
 
-Every session has one :class:`PuffWorker` thread that owns the simulations (:class:`puffviz.observe.Puffs`) and the
-PyVista scene (:class:`puffviz.render.view.PuffView`). All VTK work happens on that thread (an off-screen GL context
-belongs to the thread that made it), and the engine runs there too. The engine holds the GIL while it advances, so
-the worker interleaves: it advances by as much simulated time as fits in a frame (the measured cost of the last
-steps sets it, capped by the "simulation speed" control), then observes the puffs with its writers: the
-reference-origin :class:`~puffviz.analysis.run.Displacement` curves, and itself, which renders a JPEG and keeps only
-the latest :class:`Frame` (older ones are dropped, never queued).
+Every session has one :class:`PuffWorker` thread that owns its simulations (:class:`puffviz.observe.Puffs`) and
+advances them. Its pictures are drawn by :class:`puffviz.render.view.PuffView` on the one drawing thread of the
+process (:mod:`.gl`; VTK and its GL contexts are used from that thread only), through the session's
+:class:`~.gl.Canvas`. The two form a pipeline: while the drawing thread draws and the encoding thread encodes one
+state, the worker simulates the next. The worker asks for a picture when its canvas is free and a frame period has
+passed, so the picture rate is set by the drawing (at most :data:`FRAME_RATE` a second) and the simulation takes
+the rest of the time:
+
+- at full speed (the speed control at its top) the worker advances without pause, in slices of about
+  :data:`SLICE_WALL` seconds of wall time (the engine may hold the GIL while it advances; short slices let the
+  drawing thread and the page's event loop in between);
+- slower (slow motion), simulated time follows wall time at the chosen rate and the picture rate stays the same.
 
 The page (:mod:`.page`) talks to the worker only through its public methods, which set values under a lock and wake
-the thread, and :meth:`PuffWorker.take`, which hands over the latest frame. A physics control rebuilds the run (and
-keeps playing if it was); a view control re-renders the current state at once. An error in a step stops the run and
+the thread, and :meth:`PuffWorker.take`, which hands over the latest frame (older ones are dropped, never queued). A
+physics control rebuilds the run (and keeps playing if it was); a view control redraws the current state at once.
+Before the first run can be built on a fresh machine, the worker waits for the background compile
+(:mod:`.warmup`) and meanwhile shows the released puff with the progress. An error in a step stops the run and
 becomes the latest frame, with its message; the worker carries on.
 """
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import math
 import threading
 import time
 import traceback
+import weakref
 
 import numpy as np
 
 from ..analysis.reference import REFERENCE_SPECIES, calibration_time_origin
 from ..analysis.run import Displacement
-from ..observe import Puffs, Writer
-from ..render.view import PuffView
+from ..observe import Puffs, puff_scenes
 from ..scenes import SceneError, load_scene
+from . import gl, warmup
+from .gas import GasMeter
 
-FRAME_PERIOD = 0.08            # s: the worker aims at one view update every 80 ms (12.5 per second)
-RENDER_MARGIN = 0.006          # s of each frame for snapshots, statistics and bookkeeping
-MIN_IDLE = 0.012               # s of each frame left to the page's event loop (the engine and VTK hold the GIL)
-MIN_STEP = 1e-5                # s: the smallest simulated step of a frame (a frame always moves the run on)
+FRAME_RATE = 30.0              # pictures per second at most
+FRAME_PERIOD = 1.0 / FRAME_RATE
+SLICE_WALL = 0.008             # s of wall time per engine call while running (the engine may hold the GIL)
+MIN_STEP = 1e-6                # s: the smallest simulated step of a slice
+MAX_SPEED = 1000.0             # ms/s: the speed control's top, which means "as fast as the engine runs"
 VIEW_SIZE = (1024, 576)        # pixels of the 3-D picture (16:9; the page scales it to the width it has)
 JPEG_QUALITY = 80
 DEFAULT_SCENE = "copper"
 RATE_WINDOW = 2.0              # s of wall time over which frame, event and simulation rates are measured
+LARGE_PUFF = 40_000            # particles per puff above which they are drawn as flat points (cheaper than spheres)
+
+_WORKERS = weakref.WeakSet()
+_HOLDS_GIL = {}                # compile job ("free", "collisions") -> does its engine hold the GIL while advancing?
+PROBE_MIN_WALL = 0.015         # s: a slice at least this long tells whether the engine holds the GIL
+PROBE_WALL = 0.025             # s: the slice that measures it
+
+
+def _probe_gil(call) -> tuple:
+    """(result of call(), wall s, wake-ups of a thread that sleeps 0.5 ms at a time meanwhile): an engine call that
+    holds the GIL lets that thread wake at most once or twice, one that releases it lets it wake every time."""
+    stop = threading.Event()
+    count = [0]
+
+    def probe():
+        while not stop.is_set():
+            time.sleep(0.0005)
+            count[0] += 1
+
+    th = threading.Thread(target=probe, name="puffviz-gil-probe", daemon=True)
+    th.start()
+    time.sleep(0.002)
+    c0 = count[0]
+    t0 = time.perf_counter()
+    try:
+        result = call()
+    finally:
+        wall = time.perf_counter() - t0
+        woke = count[0] - c0
+        stop.set()
+        th.join()
+    return result, wall, woke
 
 
 # ---------------------------------------------------------------------- what a run and a view are
@@ -57,6 +100,10 @@ class RunConfig:
         return load_scene(self.scene).with_changes(
             particles=int(self.particles), seed=int(self.seed), restitution=float(self.restitution),
             tangential_restitution=float(self.tangential_restitution))
+
+    def jobs(self) -> list:
+        """The background compile jobs (:mod:`.warmup`) this run needs."""
+        return sorted({warmup.job_for(on) for on in ([False, True] if self.compare else [self.collisions])})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,7 +130,7 @@ class Frame:
     n_particles: int
     y_over_m: list                # mean height / M of each puff
     collisions: list              # binary collisions of each puff
-    statistics: list              # engine.Statistics of each puff
+    statistics: list | None       # engine.Statistics of each puff (None before the run is built)
     origin_curves: list           # per puff: (t0 s, t (K,) s, x2 (K,) m²) of the reference species counted from t0
     events_per_s: float | None    # engine events (collisions + eddy changes) per wall second, all puffs
     collisions_per_s: float
@@ -93,15 +140,30 @@ class Frame:
     view: ViewConfig
     error: str | None = None
     made_at: float = 0.0          # time.perf_counter() when the frame was finished
+    progress: str | None = None   # what the run waits for (the first start's compile), or None
+    gas: dict | None = None       # the gas lesson's readouts (:class:`.gas.GasMeter`), for a gas scene
+    full_speed: bool = False      # the speed control is at its top
+    timing: dict | None = None    # wall s of this picture: simulate (since the last), draw, encode
+
+
+class _Release:
+    """The released particles as a snapshot (what the view draws before the engine is ready)."""
+
+    def __init__(self, scene):
+        a = scene.initial_arrays()
+        self.time = 0.0
+        self.position = np.asarray(a["positions"], float)
+        self.velocity = np.asarray(a["velocities"], float)
+        self.collision_count = np.zeros(len(self.position), np.int64)
+        self.species = np.asarray(a["species"], np.int64)
 
 
 # ---------------------------------------------------------------------- the worker thread
-class PuffWorker(Writer):
-    """Owns the simulations and the PuffView of one session; every engine and VTK call happens on its thread.
+class PuffWorker:
+    """Owns the simulations of one session and advances them on its thread; its canvas draws their pictures.
 
     The page talks to it only through the methods below, which set values under a lock and wake the thread;
-    :meth:`take` hands over the latest frame (older ones are dropped, never queued). The worker is also the writer
-    (:class:`puffviz.observe.Writer`) of its own observations: :meth:`write` turns one into a Frame.
+    :meth:`take` hands over the latest frame (older ones are dropped, never queued).
     """
 
     def __init__(self, run: RunConfig, view: ViewConfig, speed: float, size=VIEW_SIZE):
@@ -109,8 +171,8 @@ class PuffWorker(Writer):
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._pending_run = run
+        self._last_run = run
         self._view_cfg = view
-        self._frame_view = view      # the view settings of the frame being made
         self._view_dirty = True
         self._speed = float(speed)
         self._running = False
@@ -120,19 +182,28 @@ class PuffWorker(Writer):
         self._run_id = 0
         self.size = tuple(size)
         self.puffs = None
-        self.view = None
         self.scene = None
+        self._labels = []
         self._end = math.inf
         self._finished = False
         self._error = None
-        self._cost = None            # wall s per simulated s of the last advances
-        self._render_s = 0.03        # wall s of the last render + encode
-        self._history = []           # (wall, sim time, events, collisions) while running
-        self._origins = []           # per puff: the reference species' Displacement from the data's origin
-        self._observed_at = None     # simulated time of the last observation (a redraw at it adds no curve point)
-        self._shown_running = None   # the running state the last frame showed
-        self._advanced_last = False  # the last loop advanced the run
-        self._building = False       # a run is being built
+        self._cost = None            # wall s per simulated s of the last slices
+        self._history = []           # (wall, sim time, events, collisions) at pictures while running
+        self._origins = []
+        self._gas = None
+        self._observed_at = None
+        self._shown_running = None
+        self._building = False
+        self._last_publish = 0.0
+        self._since_publish = 0.0    # wall s simulating since the last picture was asked for
+        self._credit = 0.0           # simulated s that slow motion still allows
+        self._clock = None
+        self._view_key = None
+        self._new_camera = True
+        self._redraw = False
+        self._gil_kind = "free"
+        self.canvas = gl.service().canvas()
+        _WORKERS.add(self)
         self.thread = threading.Thread(target=self._loop, name="puffviz-worker", daemon=True)
         self.thread.start()
 
@@ -152,15 +223,17 @@ class PuffWorker(Writer):
         self._wake.set()
 
     def set_speed(self, speed: float) -> None:
+        """Simulated s per wall s (``MAX_SPEED`` ms/s or more: as fast as the engine runs)."""
         with self._lock:
             self._speed = float(speed)
+        self._wake.set()
 
     def set_running(self, on: bool) -> None:
         with self._lock:
             self._running = bool(on)
             if on and (self._finished or self.puffs is None) and self._pending_run is None and not self._building:
                 # play after the end, or after a run that failed: start the last settings again
-                self._pending_run = getattr(self, "_last_run", None)
+                self._pending_run = self._last_run
             self._history = []
         self._wake.set()
 
@@ -179,8 +252,13 @@ class PuffWorker(Writer):
     def running(self) -> bool:
         return self._running
 
+    @property
+    def view(self):
+        """The session's PuffView (it lives on the drawing thread: read its settings, do not draw with it)."""
+        return self.canvas.view
+
     def stop(self, join: float | None = 5.0) -> None:
-        """Stop the thread (after the step in progress) and free the scene."""
+        """Stop the thread (after the slice in progress) and free the view."""
         self._stop.set()
         self._wake.set()
         if join and threading.current_thread() is not self.thread:
@@ -191,121 +269,190 @@ class PuffWorker(Writer):
         return self.thread.is_alive()
 
     # -------------------------------------------------------------- the thread
-    numba_threads = None      # numba threads of the worker's engine calls (None: numba's default)
-
     def _loop(self) -> None:
-        if self.numba_threads:
-            import numba
-            numba.set_num_threads(min(int(self.numba_threads), numba.config.NUMBA_NUM_THREADS))
         try:
             while not self._stop.is_set():
-                t_start = time.perf_counter()
-                self._wake.clear()
-                with self._lock:
-                    run, self._pending_run = self._pending_run, None
-                    self._building = run is not None
-                    view_cfg, view_dirty, self._view_dirty = self._view_cfg, self._view_dirty, False
-                    steps, self._steps = self._steps, 0
-                    running, speed = self._running, self._speed
-                draw = False
-                if run is not None:
-                    try:
-                        self._new_run(run)
-                    finally:
-                        self._building = False
-                    if self.view is not None and self.puffs is not None:
-                        try:
-                            self._apply_view(view_cfg)
-                            self._publish(view_cfg)      # the release at once: the first frame comes first
-                        except Exception as err:  # noqa: BLE001
-                            self._fail("drawing the frame failed", err)
-                    continue
-                if self.view is not None and view_dirty:
-                    self._apply_view(view_cfg)
-                    draw = True
-                if self._shown_running is not None and self._shown_running != running:
-                    draw = True         # play or pause: the page's status follows at once
-                # a control is answered with a frame before the next step (but a stream of control changes, such as
-                # a dragged slider, still lets every other frame advance)
-                answer_first = draw and not steps and self._advanced_last
-                self._advanced_last = False
-                if self.puffs is not None and not self._finished and (running or steps) and not answer_first:
-                    try:
-                        self._advance(speed if running else None, steps)
-                        self._advanced_last = draw = True
-                    except Exception as err:  # noqa: BLE001 - any failure of a step goes to the page
-                        self._fail("the simulation step failed", err)
-                        continue        # the error is the latest frame: no picture of the failed state after it
-                if draw and self.view is not None and self.puffs is not None:
-                    try:
-                        self._publish(view_cfg)
-                    except Exception as err:  # noqa: BLE001
-                        self._fail("drawing the frame failed", err)
-                if self._running and not self._finished and self.puffs is not None:
-                    # the engine and VTK hold the GIL: leave the page's event loop at least MIN_IDLE a frame
-                    spare = max(MIN_IDLE, FRAME_PERIOD - (time.perf_counter() - t_start))
-                    self._wake.wait(spare)      # a control wakes it early
-                else:
-                    self._wake.wait(0.5)
+                self._once()
+        except Exception as err:  # noqa: BLE001 - the thread must end cleanly, with the reason on the page
+            self._fail("the worker stopped", err)
         finally:
-            if self.view is not None:
-                self.view.close()
-                self.view = None
             self.puffs = None
+            self.canvas.close()
+
+    def _once(self) -> None:
+        self._wake.clear()
+        with self._lock:
+            run, self._pending_run = self._pending_run, None
+            self._building = run is not None
+            view_cfg, view_dirty, self._view_dirty = self._view_cfg, self._view_dirty, False
+            steps, self._steps = self._steps, 0
+            running, speed = self._running, self._speed
+        if run is not None:
+            try:
+                self._new_run(run, view_cfg)
+            finally:
+                self._building = False
+            if self.puffs is not None:
+                self._publish(view_cfg)      # the release at once: the first frame comes first
+            return
+        if self.puffs is None:
+            self._wake.wait(0.5)
+            return
+        if view_dirty or (self._shown_running is not None and self._shown_running != running):
+            self._redraw = True
+        if steps and not self._finished:
+            self._advance_to(min(self._end, self.puffs.time + steps * self.scene.params.sample_interval))
+            self._redraw = True
+        if running and not self._finished:
+            self._run_slice(speed)
+            due = self._redraw or self._finished or time.perf_counter() - self._last_publish >= FRAME_PERIOD * 0.95
+            if due and (not self.canvas.busy or self._redraw or self._finished):
+                self._redraw = False
+                self._publish(view_cfg)
+            return
+        self._clock = None
+        if self._redraw:
+            self._redraw = False
+            self._publish(view_cfg)
+        self._wake.wait(0.5)
+
+    # -------------------------------------------------------------- simulating
+    def _run_slice(self, speed: float) -> None:
+        """Advance by one slice: as much as fits in SLICE_WALL, limited by slow motion's allowance."""
+        now = time.perf_counter()
+        full = speed * 1e3 >= MAX_SPEED
+        if self._clock is None:
+            self._clock = now
+            self._credit = 0.0
+        if not full:
+            self._credit = min(self._credit + speed * (now - self._clock), speed * 2 * FRAME_PERIOD)
+        self._clock = now
+        t = self.puffs.time
+        dt = self._end - t
+        if self._cost is None:
+            dt = min(dt, self.scene.params.sample_interval)        # the first slice of a run learns its cost
+        elif self._cost > 0:
+            if self._gil_kind not in _HOLDS_GIL:
+                wall = PROBE_WALL                                   # long enough to tell whether it holds the GIL
+            elif _HOLDS_GIL[self._gil_kind]:
+                wall = self.canvas.turn.window(SLICE_WALL)         # end about when the drawing thread wants its turn
+            else:
+                wall = SLICE_WALL
+            dt = min(dt, wall / self._cost)
+        if not full:
+            dt = min(dt, self._credit)
+            if dt < MIN_STEP:
+                # slow motion is ahead of the clock: wait for the next picture's time (a control wakes it)
+                self._wake.wait(max(0.0, min(FRAME_PERIOD, self._last_publish + FRAME_PERIOD - now)))
+                return
+        dt = max(dt, MIN_STEP)
+        self._advance_to(min(self._end, t + dt))
+        if not full:
+            self._credit -= self.puffs.time - t
+
+    def _advance_to(self, target: float) -> None:
+        now = self.puffs.time
+        if target <= now:
+            return
+        kind = self._gil_kind
+        holds = _HOLDS_GIL.get(kind, True)      # until measured: take turns (always correct, at worst slower)
+        try:
+            if kind not in _HOLDS_GIL and self._cost is not None and self._cost * (target - now) >= PROBE_MIN_WALL:
+                with self.canvas.turn.slice():
+                    _, wall, woke = _probe_gil(lambda: self.puffs.advance(target))
+                # a free thread wakes about every 0.6 ms; an engine holding the GIL lets it wake at most twice
+                _HOLDS_GIL[kind] = woke < 0.2 * wall / 0.0006
+            elif holds:
+                t0 = time.perf_counter()
+                with self.canvas.turn.slice():
+                    self.puffs.advance(target)
+                wall = time.perf_counter() - t0
+            else:
+                t0 = time.perf_counter()
+                self.puffs.advance(target)
+                wall = time.perf_counter() - t0
+        except Exception as err:  # noqa: BLE001 - any failure of a step goes to the page
+            self._fail("the simulation step failed", err)
+            return
+        self._since_publish += wall
+        cost = wall / (target - now)
+        self._cost = cost if self._cost is None else 0.7 * self._cost + 0.3 * cost
+        if target >= self._end:
+            self._finished = True
+            with self._lock:
+                self._running = False
+        # the engine may hold the GIL for the whole call: give the drawing thread and the page their turn
+        time.sleep(0)
 
     def _fail(self, what: str, err: BaseException) -> None:
         detail = "".join(traceback.format_exception_only(type(err), err)).strip()
         self._error = f"{what}: {detail}"
         with self._lock:
             self._running = False
-        self._latest_error_frame()
-
-    def _latest_error_frame(self) -> None:
-        self._seq += 1
-        frame = Frame(seq=self._seq, run_id=self._run_id, jpeg=None, time=math.nan, end_time=self._end, labels=[],
-                      species=[], stations=(), scene_name="", n_particles=0, y_over_m=[], collisions=[],
-                      statistics=[], origin_curves=[], events_per_s=None, collisions_per_s=0.0, sim_speed=0.0,
-                      running=False, finished=self._finished, view=self._view_cfg, error=self._error,
-                      made_at=time.perf_counter())
-        # the page already shows "paused" with the error: no redraw for it, which would replace the error frame
-        # before the page has taken it
-        self._shown_running = False
-        with self._lock:
+            self._seq += 1
+            frame = Frame(seq=self._seq, run_id=self._run_id, jpeg=None, time=math.nan, end_time=self._end,
+                          labels=[], species=[], stations=(), scene_name="", n_particles=0, y_over_m=[],
+                          collisions=[], statistics=None, origin_curves=[], events_per_s=None, collisions_per_s=0.0,
+                          sim_speed=0.0, running=False, finished=self._finished, view=self._view_cfg,
+                          error=self._error, made_at=time.perf_counter())
+            # the page already shows "paused" with the error: no redraw for it, which would replace the error frame
+            # before the page has taken it
+            self._shown_running = False
+            self._redraw = False
             self._latest = frame
 
-    def _new_run(self, run: RunConfig) -> None:
+    def _new_run(self, run: RunConfig, view_cfg: ViewConfig) -> None:
         self._last_run = run
         self._error = None
         self._finished = False
         self._cost = None
         self._history = []
+        self._clock = None
         self.puffs = None
+        self._gas = None
         self._run_id += 1
         try:
             scene = run.build_scene()
-            puffs = Puffs(scene, collisions=None if run.compare else bool(run.collisions), compare=run.compare)
+            collisions = None if run.compare else bool(run.collisions)
+            _, labels = puff_scenes(scene, collisions, run.compare)
         except SceneError as err:
             self._fail("these settings cannot run", err)
             return
         except Exception as err:  # noqa: BLE001
             self._fail("building the run failed", err)
             return
-        try:
-            same = (self.view is not None and self.scene is not None and self.scene.name == scene.name
-                    and self.view.compare == run.compare and [v.label for v in self.view.views] == puffs.labels)
-            if not same:
-                if self.view is not None:
-                    self.view.close()
-                    self.view = None
-                self.view = PuffView(scene, size=self.size, compare=run.compare, labels=puffs.labels,
-                                     n_particles=scene.release.count, color_by=self._view_cfg.color_by)
-            self.view.reset_camera()
-        except Exception as err:  # noqa: BLE001
-            self._fail("building the 3-D view failed", err)
-            return
         self.scene = scene
-        self.puffs = puffs
+        self._labels = labels
         self._end = float(scene.end_time())
+        self._new_camera = True
+        jobs = run.jobs()
+        if warmup.pending(jobs):
+            # a fresh machine: show the released puff and the progress of the compile until the kernels are ready
+            release = None
+            try:
+                release = _Release(scene)
+            except Exception:  # noqa: BLE001 - the engine's own build reports what is wrong with the release
+                pass
+            while warmup.pending(jobs) and not self._stop.is_set():
+                with self._lock:
+                    if self._pending_run is not None:
+                        return          # the settings changed while waiting: build those instead
+                if release is not None and not self.canvas.busy:
+                    self._draw([release] * len(labels), view_cfg, progress=warmup.describe(jobs))
+                self._wake.wait(0.25)
+                self._wake.clear()
+            if self._stop.is_set():
+                return
+        try:
+            puffs = Puffs(scene, collisions=collisions, compare=run.compare)
+        except SceneError as err:
+            self._fail("these settings cannot run", err)
+            return
+        except Exception as err:  # noqa: BLE001
+            self._fail("building the run failed", err)
+            return
+        self.puffs = puffs
+        self._gil_kind = "collisions" if any(sim.params.collisions for sim in puffs.sims) else "free"
         self._observed_at = None
         self._origins = []
         names = [n.lower() for n in scene.species_names]
@@ -315,38 +462,69 @@ class PuffWorker(Writer):
                 # the reference species' <X²> counted the way the Snyder & Lumley points count it
                 self._origins = [Displacement(species=names.index(REFERENCE_SPECIES), puff=i, start_y_over_m=y)
                                  for i in range(len(puffs.sims))]
+        if scene.release.kind == "gas" and len(scene.species) == 1:
+            self._gas = [GasMeter(sim.params, sim.n_particles, scene.species[0].diameter) for sim in puffs.sims]
 
-    def _apply_view(self, cfg: ViewConfig) -> None:
-        if cfg.color_by != self.view.color_by:
-            self.view.set_color_by(cfg.color_by)
-        self.view.set_camera(azimuth=cfg.azimuth, elevation=cfg.elevation, zoom=cfg.zoom, follow=cfg.follow)
+    # -------------------------------------------------------------- pictures
+    def _view_key_for(self, scene, labels):
+        return (scene.name, scene.title, len(labels), tuple(labels), self.size, scene.release.count > LARGE_PUFF)
 
-    def _advance(self, speed: float | None, steps: int) -> None:
-        """Running (speed in simulated s per wall s): as much as fits in a frame, at most speed x frame period;
-        stepping: one statistics sample interval per step."""
-        puffs = self.puffs
-        now = puffs.time
-        if speed is None:
-            dt = steps * self.scene.params.sample_interval
-        else:
-            dt = speed * FRAME_PERIOD
-            budget = FRAME_PERIOD - self._render_s - MIN_IDLE - RENDER_MARGIN
-            if self._cost is not None and self._cost > 0:
-                dt = min(dt, max(budget, 0.2 * FRAME_PERIOD) / self._cost)
-            elif self._cost is None:
-                dt = min(dt, self.scene.params.sample_interval)    # first step of a run: learn its cost
-            dt = max(dt, MIN_STEP)
-        target = min(self._end, now + dt)
-        t0 = time.perf_counter()
-        puffs.advance(target)
-        wall = time.perf_counter() - t0
-        if target > now:
-            cost = wall / (target - now)
-            self._cost = cost if self._cost is None else 0.5 * self._cost + 0.5 * cost
-        if target >= self._end:
-            self._finished = True
+    def _make_view(self, scene, labels):
+        from ..render.view import PuffView
+
+        def make():
+            large = scene.release.count > LARGE_PUFF
+            return PuffView(scene, size=self.size, compare=len(labels) > 1, labels=labels,
+                            n_particles=scene.release.count, color_by=self._view_cfg.color_by,
+                            spheres=not large)
+        return make
+
+    def _draw(self, snapshots, view_cfg: ViewConfig, progress=None, meta=None, timing=None) -> None:
+        """Ask the canvas for a picture of ``snapshots``; the frame is made when it is encoded."""
+        scene, labels = self.scene, list(self._labels)
+        seq_meta = dict(meta or {})
+        reset = self._new_camera
+        self._new_camera = False
+
+        def apply(view, cfg=view_cfg):
+            if cfg.color_by != view.color_by:
+                view.set_color_by(cfg.color_by)
+            view.set_camera(azimuth=cfg.azimuth, elevation=cfg.elevation, zoom=cfg.zoom, follow=cfg.follow)
+
+        run_id = self._run_id
+        end = self._end
+        sim_s = self._since_publish
+        self._since_publish = 0.0
+
+        def finish(jpeg, error, times):
+            if error is not None:
+                self._fail("drawing the frame failed", error)
+                return
             with self._lock:
-                self._running = False
+                if run_id != self._run_id:
+                    return          # a picture of a run that has since been replaced
+                self._seq += 1
+                seq = self._seq
+            frame = Frame(seq=seq, run_id=run_id, jpeg=jpeg, time=float(snapshots[0].time), end_time=end,
+                          labels=labels, species=list(scene.species_names), stations=tuple(scene.params.stations),
+                          scene_name=scene.name, n_particles=int(scene.release.count),
+                          y_over_m=[float(np.asarray(s.position)[:, 1].mean() / scene.params.grid_mesh)
+                                    for s in snapshots],
+                          collisions=[int(np.asarray(s.collision_count, np.int64).sum() // 2) for s in snapshots],
+                          statistics=seq_meta.get("statistics"), origin_curves=seq_meta.get("origins", []),
+                          events_per_s=seq_meta.get("events_per_s"),
+                          collisions_per_s=seq_meta.get("collisions_per_s", 0.0),
+                          sim_speed=seq_meta.get("sim_speed", 0.0), running=seq_meta.get("running", False),
+                          finished=seq_meta.get("finished", False), view=view_cfg, error=None,
+                          made_at=time.perf_counter(), progress=progress, gas=seq_meta.get("gas"),
+                          full_speed=seq_meta.get("full_speed", False),
+                          timing=dict(times, simulate_s=sim_s))
+            with self._lock:
+                self._latest = frame
+
+        self.canvas.draw(gl.DrawJob(self._view_key_for(scene, labels), self._make_view(scene, labels), apply,
+                                    snapshots, finish, reset_camera=reset, quality=JPEG_QUALITY))
+        self._last_publish = time.perf_counter()
 
     def _rates(self, events_total, collisions_total, running):
         wall = time.perf_counter()
@@ -358,43 +536,53 @@ class PuffWorker(Writer):
             return None, 0.0, 0.0
         (w0, s0, e0, c0), (w1, s1, e1, c1) = self._history[0], self._history[-1]
         dw = max(w1 - w0, 1e-9)
-        ev = None if e0 is None or e1 is None else (e1 - e0) / dw
-        return ev, (c1 - c0) / dw, (s1 - s0) / dw
+        return (e1 - e0) / dw, (c1 - c0) / dw, (s1 - s0) / dw
 
     def _publish(self, view_cfg: ViewConfig) -> None:
-        """Observe the puffs at the current time: the origin curves (when the time moved on), then the frame."""
-        writers = list(self._origins) if self.puffs.time != self._observed_at else []
-        self._observed_at = self.puffs.time
-        self._frame_view = view_cfg
-        self.puffs.observe(self.puffs.time, writers + [self])
-
-    def write(self, observation) -> None:
-        """The worker as the app's observation writer: one observation becomes the latest :class:`Frame`."""
-        puffs, scene = self.puffs, self.scene
+        """Observe the puffs at the current time (snapshots, statistics, the origin curves) and ask for a picture."""
+        puffs = self.puffs
+        if puffs is None:
+            return
+        writers = list(self._origins) if puffs.time != self._observed_at else []
+        self._observed_at = puffs.time
+        observation = puffs.observe(puffs.time, writers)
         snaps = observation.snapshots()
         stats = puffs.statistics()
         events = puffs.events()
-        t0 = time.perf_counter()
-        self.view.update(snaps)
-        jpeg = self.view.encode("JPEG", quality=JPEG_QUALITY)
-        self._render_s = time.perf_counter() - t0
         collisions = [int(np.asarray(s.collision_count, np.int64).sum() // 2) for s in snaps]
         events_total = sum(e["collisions"] + e["own_events"] for e in events)
-        ev_rate, c_rate, sim_speed = self._rates(events_total, sum(collisions), self._running)
-        grid = scene.params.grid_mesh
+        with self._lock:
+            running, speed = self._running, self._speed
+        ev_rate, c_rate, sim_speed = self._rates(events_total, sum(collisions), running)
         origins = [None] * len(snaps)
         for o in self._origins:
             if o.times:
                 origins[o.puff] = (o.times[0], o.time, o.x2)
-        self._seq += 1
-        frame = Frame(
-            seq=self._seq, run_id=self._run_id, jpeg=jpeg, time=float(observation.time), end_time=self._end,
-            labels=list(puffs.labels), species=list(scene.species_names), stations=tuple(scene.params.stations),
-            scene_name=scene.name, n_particles=int(scene.release.count),
-            y_over_m=[float(np.asarray(s.position)[:, 1].mean() / grid) for s in snaps], collisions=collisions,
-            statistics=stats, origin_curves=origins, events_per_s=ev_rate, collisions_per_s=c_rate,
-            sim_speed=sim_speed, running=self._running, finished=self._finished, view=self._frame_view, error=None,
-            made_at=time.perf_counter())
-        self._shown_running = frame.running
-        with self._lock:
-            self._latest = frame
+        gas = None
+        if self._gas is not None:
+            gas = [m.observe(s, c) for m, s, c in zip(self._gas, snaps, collisions)]
+        self._shown_running = running
+        self._draw(snaps, view_cfg, meta=dict(statistics=stats, origins=origins, events_per_s=ev_rate,
+                                              collisions_per_s=c_rate, sim_speed=sim_speed, running=running,
+                                              finished=self._finished, gas=gas,
+                                              full_speed=speed * 1e3 >= MAX_SPEED))
+
+
+def live_workers() -> list:
+    return [w for w in list(_WORKERS) if w.alive]
+
+
+def shutdown(timeout: float = 5.0) -> None:
+    """Stop every worker, then the drawing service (every view freed on the drawing thread), and the compiling
+    children: what the server does when it stops, before the interpreter tears down the modules they use."""
+    workers = list(_WORKERS)
+    for w in workers:
+        w.stop(join=None)
+    end = time.monotonic() + timeout
+    for w in workers:
+        w.thread.join(max(0.0, end - time.monotonic()))
+    gl.shutdown()
+    warmup.stop_children()
+
+
+atexit.register(shutdown)

@@ -1,0 +1,208 @@
+"""Getting the engine ready before the first visitor: numba's kernels compiled in the background from server start.
+
+On a fresh machine numba compiles the engine's kernels on first use (tens of seconds with collisions); later starts
+load them from numba's on-disk cache in a fraction of a second. :func:`start` (called when the server starts, by
+``puffviz app`` and by ``apps/puff.py``) compiles them in two child processes at once, one for runs without
+collisions and one for runs with them, so that the two use both cores and the server's own thread keeps serving
+pages meanwhile (a compile in the server process would hold the GIL for long stretches). Each child reports every
+kernel it compiles; :func:`status` gives the page what to show ("first start only": what is being waited for, how
+many kernels are done, how long it has taken), and :func:`wait` lets a session's worker wait for the kernels its
+run needs, after which building the run loads them from the cache.
+
+A child that fails (or cannot start) is reported as failed and the session builds its run itself, compiling in
+its own thread as before: slower, never wrong.
+
+    python -m puffviz.app.warmup free|collisions     # what a child runs: one small run, a JSON line per event
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+JOBS = ("free", "collisions")          # runs without collisions, runs with them
+JOB_TITLES = {"free": "runs without collisions", "collisions": "runs with collisions"}
+
+_LOCK = threading.Lock()
+_STATE = {}                            # job -> dict(state, compiled, started, finished, error)
+_PROCS = {}
+_DONE = {job: threading.Event() for job in JOBS}
+
+
+def _kernel_total() -> int:
+    """How many compiled functions the engine defines (the denominator the page shows)."""
+    import importlib
+    import pkgutil
+
+    import engine
+    import numba
+    names = set()
+    for info in pkgutil.iter_modules(engine.__path__):
+        mod = importlib.import_module(f"engine.{info.name}")
+        for value in vars(mod).values():
+            if isinstance(value, numba.core.registry.CPUDispatcher):
+                names.add(f"{value.py_func.__module__}.{value.py_func.__qualname__}")
+    return len(names)
+
+
+def start(jobs=JOBS) -> None:
+    """Start the children that compile the kernels of ``jobs`` (once per process; later calls do nothing)."""
+    with _LOCK:
+        for job in jobs:
+            if job in _STATE:
+                continue
+            _STATE[job] = dict(state="starting", compiled=[], started=time.monotonic(), finished=None, error=None)
+            threading.Thread(target=_run_child, args=(job,), name=f"puffviz-warmup-{job}", daemon=True).start()
+
+
+def _run_child(job: str) -> None:
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "puffviz.app.warmup", job], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env)
+    except OSError as err:
+        _finish(job, f"could not start the compiling process: {err}")
+        return
+    with _LOCK:
+        _PROCS[job] = proc
+        _STATE[job]["state"] = "compiling"
+    ok = False
+    for line in proc.stdout:
+        try:
+            msg = json.loads(line)
+        except ValueError:
+            continue
+        with _LOCK:
+            if "kernel" in msg:
+                _STATE[job]["compiled"].append(msg["kernel"])
+            if "total" in msg:
+                _STATE[job]["total"] = int(msg["total"])
+        if msg.get("ready"):
+            ok = True
+    err = proc.stderr.read()
+    rc = proc.wait()
+    if ok and rc == 0:
+        _finish(job, None)
+    else:
+        last = err.strip().splitlines()[-1] if err.strip() else f"exit status {rc}"
+        _finish(job, f"compiling failed ({last})")
+
+
+def _finish(job: str, error: str | None) -> None:
+    with _LOCK:
+        s = _STATE[job]
+        s["state"] = "ready" if error is None else "failed"
+        s["error"] = error
+        s["finished"] = time.monotonic()
+        _PROCS.pop(job, None)
+    _DONE[job].set()
+
+
+def job_for(collisions: bool) -> str:
+    return "collisions" if collisions else "free"
+
+
+def status() -> dict:
+    """{job: dict(state "idle"|"starting"|"compiling"|"ready"|"failed", compiled (count), total, seconds, error)}."""
+    now = time.monotonic()
+    with _LOCK:
+        out = {}
+        for job in JOBS:
+            s = _STATE.get(job)
+            if s is None:
+                out[job] = dict(state="idle", compiled=0, total=None, seconds=0.0, error=None)
+                continue
+            end = s["finished"] if s["finished"] is not None else now
+            out[job] = dict(state=s["state"], compiled=len(set(s["compiled"])), total=s.get("total"),
+                            seconds=end - s["started"], error=s["error"])
+        return out
+
+
+def pending(jobs) -> list:
+    """The jobs among ``jobs`` that were started and are still compiling."""
+    st = status()
+    return [j for j in jobs if st[j]["state"] in ("starting", "compiling")]
+
+
+def wait(jobs, timeout: float | None = None, stop: threading.Event | None = None) -> bool:
+    """Wait until every started job in ``jobs`` has finished (ready or failed); False on timeout or ``stop``."""
+    end = None if timeout is None else time.monotonic() + timeout
+    for job in jobs:
+        if status()[job]["state"] == "idle":
+            continue
+        while not _DONE[job].wait(0.1):
+            if (stop is not None and stop.is_set()) or (end is not None and time.monotonic() > end):
+                return False
+    return True
+
+
+def describe(jobs) -> str | None:
+    """One line for the page while ``jobs`` compile (None when nothing is being waited for)."""
+    st = status()
+    parts = []
+    for job in jobs:
+        s = st[job]
+        if s["state"] not in ("starting", "compiling"):
+            continue
+        total = f" of {s['total']}" if s["total"] else ""
+        parts.append(f"{JOB_TITLES[job]}: {s['compiled']}{total} kernels compiled, {s['seconds']:.0f} s")
+    if not parts:
+        return None
+    return "Preparing the engine (first start only: numba compiles its kernels once, later starts load them): " \
+           + "; ".join(parts)
+
+
+def stop_children() -> None:
+    """End the compiling children (the server is stopping)."""
+    with _LOCK:
+        procs = list(_PROCS.values())
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def _child(job: str) -> int:
+    """What a child runs: one small run of the job's kind (which compiles, or loads, every kernel it needs)."""
+    from numba.core import event
+
+    def say(**msg):
+        sys.stdout.write(json.dumps(msg) + "\n")
+        sys.stdout.flush()
+
+    class Report(event.Listener):
+        def on_start(self, ev):
+            pass
+
+        def on_end(self, ev):
+            d = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
+            func = getattr(d, "py_func", None)
+            if func is not None and func.__module__.startswith("engine."):
+                say(kernel=f"{func.__module__}.{func.__qualname__}")
+
+    event.register("numba:compile", Report())
+    say(total=_kernel_total())
+    from ..scenes import load_scene
+    sim = load_scene("classroom-puff").with_changes(particles=200, collisions=job == "collisions").build()
+    sim.advance(0.003)
+    sim.snapshot()
+    sim.statistics()
+    sim.counters
+    say(ready=True)
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2 or sys.argv[1] not in JOBS:
+        sys.stderr.write(f"usage: python -m puffviz.app.warmup {'|'.join(JOBS)}\n")
+        sys.exit(2)
+    sys.exit(_child(sys.argv[1]))
