@@ -234,8 +234,7 @@ class PuffApp(pn.viewable.Viewer):
                                                                label="β, tangential restitution",
                                                                sizing_mode="stretch_width"),
             "seed": W.IntInput.from_param(self.param.seed, label="Seed", sizing_mode="stretch_width"),
-            "speed": W.FloatSlider.from_param(self.param.speed, label="Simulation speed (simulated ms per s; "
-                                              f"{MAX_SPEED:g}: full speed)",
+            "speed": W.FloatSlider.from_param(self.param.speed, label="Speed (simulated ms per s; top: full)",
                                               sizing_mode="stretch_width"),
             "color_by": W.RadioButtonGroup.from_param(self.param.color_by, label="Colour by",
                                                       sizing_mode="stretch_width"),

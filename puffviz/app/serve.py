@@ -1,6 +1,9 @@
 """Serving the app: the page of one browser session, configured from its URL, and the server of ``puffviz app``.
 
-``panel serve apps/puff.py`` and ``puffviz app`` serve the same :func:`page` at ``/puff``. The URL's query sets the
+``panel serve apps/puff.py --warm`` and ``puffviz app`` serve the same :func:`page` at ``/puff``; both start compiling
+the engine's kernels when the server starts (:func:`prepare`; ``--warm`` makes ``panel serve`` run the app file at
+start-up, without it the first visitor starts them), and a page opened meanwhile shows the released puff and what it
+waits for. The URL's query sets the
 first run, e.g. ``/puff?scene=hollow-glass&particles=4000&compare=true&play=true``; the names are those of
 :data:`URL_PARAMETERS`. Panel parses the query (``pn.state.location``, numbers and JSON values such as ``true``)
 and every value is checked by its parameter's own bounds; a value a parameter refuses is named in a message on the
@@ -10,12 +13,15 @@ of a page always reproduces its settings.
 
 from __future__ import annotations
 
+import asyncio
 import copy
 import json
+import signal
 
 import panel as pn
 import param
 
+from . import warmup, worker
 from .page import PuffApp
 
 URL_PARAMETERS = {"scene": "scene", "particles": "particles", "collisions": "collisions", "compare": "compare",
@@ -79,8 +85,36 @@ def url_query(app: PuffApp) -> dict:
     return out
 
 
+def prepare() -> None:
+    """Start compiling the engine's kernels in the background (once per process; see :mod:`.warmup`)."""
+    warmup.start()
+
+
+def shutdown() -> None:
+    """Stop every session's worker, then the drawing thread (every view freed there), then the compiling children."""
+    worker.shutdown()
+
+
 def serve(port: int = 5006, address: str | None = None, show: bool = False, allow_origin=None):
-    """Serve :func:`page` at ``/puff`` on ``port`` until interrupted (``puffviz app``)."""
-    pn.serve({ROUTE: page}, port=port, address=address, show=show, title=TITLE, websocket_origin=allow_origin,
-             liveness=True, check_unused_sessions_milliseconds=SESSION_CHECK_MS,
-             unused_session_lifetime_milliseconds=SESSION_LIFETIME_MS)
+    """Serve :func:`page` at ``/puff`` on ``port`` until Ctrl-C or SIGTERM (``puffviz app``), then stop cleanly:
+    the event loop ends, the server closes, and :func:`shutdown` ends the app's threads before the interpreter
+    does."""
+    prepare()
+    server = pn.serve({ROUTE: page}, port=port, address=address, show=show, title=TITLE,
+                      websocket_origin=allow_origin, liveness=True, start=False,
+                      check_unused_sessions_milliseconds=SESSION_CHECK_MS,
+                      unused_session_lifetime_milliseconds=SESSION_LIFETIME_MS)
+    loop = server.io_loop.asyncio_loop if hasattr(server.io_loop, "asyncio_loop") else asyncio.get_event_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, server.io_loop.stop)
+        except (NotImplementedError, RuntimeError, ValueError):   # not the main thread, or no signals here
+            pass
+    try:
+        server.start()
+        server.io_loop.start()
+    finally:
+        try:
+            server.stop()
+        finally:
+            shutdown()

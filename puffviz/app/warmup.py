@@ -11,8 +11,6 @@ run needs, after which building the run loads them from the cache.
 
 A child that fails (or cannot start) is reported as failed and the session builds its run itself, compiling in
 its own thread as before: slower, never wrong.
-
-    python -m puffviz.app.warmup free|collisions     # what a child runs: one small run, a JSON line per event
 """
 
 from __future__ import annotations
@@ -33,37 +31,35 @@ _PROCS = {}
 _DONE = {job: threading.Event() for job in JOBS}
 
 
-def _kernel_total() -> int:
-    """How many compiled functions the engine defines (the denominator the page shows)."""
-    import importlib
-    import pkgutil
-
-    import engine
-    import numba
-    names = set()
-    for info in pkgutil.iter_modules(engine.__path__):
-        mod = importlib.import_module(f"engine.{info.name}")
-        for value in vars(mod).values():
-            if isinstance(value, numba.core.registry.CPUDispatcher):
-                names.add(f"{value.py_func.__module__}.{value.py_func.__qualname__}")
-    return len(names)
-
-
-def start(jobs=JOBS) -> None:
-    """Start the children that compile the kernels of ``jobs`` (once per process; later calls do nothing)."""
+def start(jobs=JOBS, env: dict | None = None) -> None:
+    """Start the children that compile the kernels of ``jobs`` (once per process; later calls do nothing).
+    ``env``: extra environment variables of the children (e.g. another ``NUMBA_CACHE_DIR``)."""
     with _LOCK:
         for job in jobs:
             if job in _STATE:
                 continue
             _STATE[job] = dict(state="starting", compiled=[], started=time.monotonic(), finished=None, error=None)
-            threading.Thread(target=_run_child, args=(job,), name=f"puffviz-warmup-{job}", daemon=True).start()
+            _DONE[job].clear()
+            threading.Thread(target=_run_child, args=(job, dict(env or {})), name=f"puffviz-warmup-{job}",
+                             daemon=True).start()
 
 
-def _run_child(job: str) -> None:
-    env = dict(os.environ)
+def reset() -> None:
+    """End the children and forget every job, so that :func:`start` starts afresh (for tests)."""
+    stop_children()
+    with _LOCK:
+        started = list(_STATE)
+    for job in started:
+        _DONE[job].wait(10)
+    with _LOCK:
+        _STATE.clear()
+
+
+def _run_child(job: str, extra_env: dict) -> None:
+    env = {**os.environ, **extra_env}
     env.setdefault("PYTHONUNBUFFERED", "1")
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "puffviz.app.warmup", job], stdout=subprocess.PIPE,
+        proc = subprocess.Popen([sys.executable, "-c", CHILD_SCRIPT, job], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env=env)
     except OSError as err:
         _finish(job, f"could not start the compiling process: {err}")
@@ -149,12 +145,11 @@ def describe(jobs) -> str | None:
         s = st[job]
         if s["state"] not in ("starting", "compiling"):
             continue
-        total = f" of {s['total']}" if s["total"] else ""
-        parts.append(f"{JOB_TITLES[job]}: {s['compiled']}{total} kernels compiled, {s['seconds']:.0f} s")
+        parts.append(f"{JOB_TITLES[job]}: {s['compiled']} kernels compiled so far, {s['seconds']:.0f} s")
     if not parts:
         return None
-    return "Preparing the engine (first start only: numba compiles its kernels once, later starts load them): " \
-           + "; ".join(parts)
+    return ("**First start only:** numba is compiling the engine's kernels (later starts load them from its cache); "
+            "the puff plays as soon as they are ready. " + "; ".join(parts).capitalize() + ".")
 
 
 def stop_children() -> None:
@@ -171,38 +166,41 @@ def stop_children() -> None:
             p.kill()
 
 
-def _child(job: str) -> int:
-    """What a child runs: one small run of the job's kind (which compiles, or loads, every kernel it needs)."""
-    from numba.core import event
+# What a child runs (with ``python -c``, so that it imports the engine and the scenes only, not the app): one small
+# run of its kind, which compiles (or loads) every kernel that kind of run needs, and a JSON line per event.
+CHILD_SCRIPT = r"""
+import importlib, json, pkgutil, sys
+from numba.core import event
+import numba
 
-    def say(**msg):
-        sys.stdout.write(json.dumps(msg) + "\n")
-        sys.stdout.flush()
+def say(**msg):
+    sys.stdout.write(json.dumps(msg) + "\n")
+    sys.stdout.flush()
 
-    class Report(event.Listener):
-        def on_start(self, ev):
-            pass
+class Report(event.Listener):
+    def on_start(self, ev):
+        pass
+    def on_end(self, ev):
+        d = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
+        func = getattr(d, "py_func", None)
+        if func is not None and func.__module__.startswith("engine."):
+            say(kernel=func.__module__ + "." + func.__qualname__)
 
-        def on_end(self, ev):
-            d = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
-            func = getattr(d, "py_func", None)
-            if func is not None and func.__module__.startswith("engine."):
-                say(kernel=f"{func.__module__}.{func.__qualname__}")
-
-    event.register("numba:compile", Report())
-    say(total=_kernel_total())
-    from ..scenes import load_scene
-    sim = load_scene("classroom-puff").with_changes(particles=200, collisions=job == "collisions").build()
-    sim.advance(0.003)
-    sim.snapshot()
-    sim.statistics()
-    sim.counters
-    say(ready=True)
-    return 0
-
-
-if __name__ == "__main__":
-    if len(sys.argv) != 2 or sys.argv[1] not in JOBS:
-        sys.stderr.write(f"usage: python -m puffviz.app.warmup {'|'.join(JOBS)}\n")
-        sys.exit(2)
-    sys.exit(_child(sys.argv[1]))
+event.register("numba:compile", Report())
+import engine
+names = set()
+for info in pkgutil.iter_modules(engine.__path__):
+    mod = importlib.import_module("engine." + info.name)
+    for value in vars(mod).values():
+        if isinstance(value, numba.core.registry.CPUDispatcher):
+            names.add(value.py_func.__module__ + "." + value.py_func.__qualname__)
+say(total=len(names))
+from puffviz.scenes import load_scene
+job = sys.argv[1]
+sim = load_scene("classroom-puff").with_changes(particles=200, collisions=job == "collisions").build()
+sim.advance(0.003)
+sim.snapshot()
+sim.statistics()
+sim.counters
+say(ready=True)
+"""

@@ -44,6 +44,7 @@ FRAME_RATE = 30.0              # pictures per second at most
 FRAME_PERIOD = 1.0 / FRAME_RATE
 SLICE_WALL = 0.008             # s of wall time per engine call while running (the engine may hold the GIL)
 MIN_STEP = 1e-6                # s: the smallest simulated step of a slice
+SLOW_CATCH_UP = 0.25           # s of wall time that slow motion may catch up after a late loop
 MAX_SPEED = 1000.0             # ms/s: the speed control's top, which means "as fast as the engine runs"
 VIEW_SIZE = (1024, 576)        # pixels of the 3-D picture (16:9; the page scales it to the width it has)
 JPEG_QUALITY = 80
@@ -325,7 +326,8 @@ class PuffWorker:
             self._clock = now
             self._credit = 0.0
         if not full:
-            self._credit = min(self._credit + speed * (now - self._clock), speed * 2 * FRAME_PERIOD)
+            # (a late loop, e.g. behind a long picture, catches up; a paused or stalled one does not bank time)
+            self._credit = min(self._credit + speed * (now - self._clock), speed * SLOW_CATCH_UP)
         self._clock = now
         t = self.puffs.time
         dt = self._end - t

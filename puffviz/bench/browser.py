@@ -60,18 +60,29 @@ class ServedApp:
     """The app served in a child process on a free port: ``puffviz app``, or ``panel serve APP_FILE`` when
     ``app_file`` is given (e.g. the checkout's apps/puff.py); ``url(query)`` for the page.
 
-    ``start_s``: from starting the process to the server answering ``/liveness``.
+    ``start_s``: from starting the process to the server answering ``/liveness``. The server's output goes to
+    ``log_path`` (default: a temporary file), readable with :meth:`log_text`; :meth:`stop` ends it with SIGTERM, as
+    a service manager would, and returns its exit status.
     """
 
     def __init__(self, app_file=None, timeout: float = 90.0, env: dict | None = None, log_path=None, cwd=None):
+        import tempfile
         self.port = free_port()
         self.started_at = time.perf_counter()
         if app_file is None:
             cmd = [sys.executable, "-m", "puffviz", "app", "--port", str(self.port), "--address", "127.0.0.1"]
         else:
-            cmd = [sys.executable, "-m", "panel", "serve", str(app_file), "--port", str(self.port), "--address",
-                   "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{self.port}", "--liveness", *SESSION_FLAGS]
-        self._log = open(log_path, "wb") if log_path else subprocess.DEVNULL
+            cmd = [sys.executable, "-m", "panel", "serve", str(app_file), "--warm", "--port", str(self.port),
+                   "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{self.port}", "--liveness",
+                   *SESSION_FLAGS]
+        if log_path is None:
+            self._log = tempfile.NamedTemporaryFile(prefix="puffviz-served-", suffix=".log", delete=False)
+            self.log_path = self._log.name
+            self._temporary_log = True
+        else:
+            self._temporary_log = False
+            self._log = open(log_path, "wb")
+            self.log_path = str(log_path)
         self.proc = subprocess.Popen(cmd, cwd=cwd, stdout=self._log, stderr=subprocess.STDOUT,
                                      env={**os.environ, **(env or {})})
         end = time.monotonic() + timeout
@@ -93,22 +104,33 @@ class ServedApp:
     def url(self, query: str = "") -> str:
         return f"http://127.0.0.1:{self.port}/puff" + (f"?{query}" if query else "")
 
-    def close(self) -> None:
+    def stop(self, timeout: float = 20.0) -> int:
+        """SIGTERM, then wait for the exit (SIGKILL after ``timeout`` s); the exit status (negative: a signal)."""
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
-                self.proc.wait(10)
+                self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
-        if self._log is not subprocess.DEVNULL:
+        if not self._log.closed:
             self._log.close()
+        return self.proc.returncode
+
+    def log_text(self) -> str:
+        with open(self.log_path, "rb") as f:
+            return f.read().decode("utf-8", "replace")
+
+    def close(self) -> None:
+        self.stop(10.0)
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+        if self._temporary_log:
+            os.unlink(self.log_path)
 
 
 PROBE_JS = r"""
