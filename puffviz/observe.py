@@ -23,6 +23,8 @@ no writer: they are complete whatever the observation times.
 
 from __future__ import annotations
 
+import collections
+import multiprocessing
 import time
 from typing import Iterable
 
@@ -125,6 +127,94 @@ class Puffs:
         changes and drag refreshes} (from ``Simulation.counters``)."""
         return [{"collisions": sim.counters["collisions"], "own_events": sim.counters["own_events"]}
                 for sim in self.sims]
+
+
+PictureSnapshot = collections.namedtuple("PictureSnapshot", "time position velocity collision_count species")
+PictureSnapshot.__doc__ = """What a picture needs of an ``engine.Snapshot`` (the same names, units and shapes)."""
+
+
+def _simulate_ahead(scene, collisions, compare, times, conn) -> None:
+    """The child of :class:`AheadPuffs`: build the puffs, then for each time advance and send their snapshots."""
+    try:
+        puffs = Puffs(scene, collisions=collisions, compare=compare)
+        conn.send(("labels", puffs.labels))
+        for t in times:
+            puffs.advance(float(t))
+            t0 = time.perf_counter()
+            snaps = [sim.snapshot() for sim in puffs.sims]
+            puffs.snapshot_s += time.perf_counter() - t0
+            conn.send(("snapshots", float(t), [PictureSnapshot(s.time, s.position, s.velocity, s.collision_count,
+                                                               s.species) for s in snaps]))
+        conn.send(("done", puffs.build_s, puffs.advance_s, puffs.snapshot_s))
+    except BaseException as err:  # noqa: BLE001 - the parent reports it
+        conn.send(("error", f"{type(err).__name__}: {err}"))
+    finally:
+        conn.close()
+
+
+class AheadPuffs:
+    """:class:`Puffs` simulated ahead in a child process, for observers that know their times beforehand (a movie).
+
+    The child advances the puffs to each of ``times`` in turn and sends their snapshots through a pipe while the
+    parent draws the previous ones, so the simulation and the drawing run on two cores at once (a simulation in a
+    thread of the same process would hold the GIL while it advances). Observations give ``snapshots()`` only
+    (:class:`PictureSnapshot`: no simulation objects cross the process boundary). ``build_s``, ``advance_s`` and
+    ``snapshot_s`` are the child's, known once the last time was observed; :meth:`close` ends the child.
+    """
+
+    def __init__(self, scene, times, collisions: bool | None = None, compare: bool = False):
+        self.scene = scene
+        self.compare = bool(compare)
+        self.times = [float(t) for t in times]
+        self.scenes, self.labels = puff_scenes(scene, collisions, compare)
+        self.build_s = self.advance_s = self.snapshot_s = 0.0
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_simulate_ahead, args=(scene, collisions, compare, self.times, child),
+                                 name="puffviz-simulate-ahead", daemon=True)
+        self._proc.start()
+        child.close()
+        self._next = 0
+        self.time = 0.0
+
+    def _receive(self):
+        try:
+            msg = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"the simulating process ended unexpectedly (exit status {self._proc.exitcode})") \
+                from None
+        if msg[0] == "error":
+            raise RuntimeError(f"the simulation failed: {msg[1]}")
+        return msg
+
+    def observe(self, t: float, writers: Iterable[Writer] = ()) -> Observation:
+        if self._next >= len(self.times) or abs(float(t) - self.times[self._next]) > 1e-12 * max(1.0, abs(t)):
+            raise ValueError(f"AheadPuffs: observed at t = {t!r}, but the next time it simulated is "
+                             f"{self.times[self._next] if self._next < len(self.times) else 'none'}")
+        msg = self._receive()
+        if msg[0] == "labels":
+            msg = self._receive()
+        _, t_sim, snaps = msg
+        self._next += 1
+        self.time = t_sim
+        observation = Observation(self, t_sim)
+        observation._snapshots = snaps
+        for w in writers:
+            w.write(observation)
+        if self._next == len(self.times):
+            _, self.build_s, self.advance_s, self.snapshot_s = self._receive()
+        return observation
+
+    @property
+    def sims(self) -> list:
+        raise AttributeError("AheadPuffs simulates in another process: use the observations' snapshots()")
+
+    def close(self) -> None:
+        self._conn.close()
+        self._proc.join(5)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(5)
 
 
 def observe(puffs: Puffs, times, writers: Iterable[Writer] = (), *, label: str | None = None,

@@ -171,3 +171,41 @@ def test_interrupt_or_error_leaves_no_file(tmp_path, monkeypatch, failure):
         render_movie("copper", out, collisions=False, frames=6, **SMALL)
     assert [p.name for p in tmp_path.iterdir()] == ["movie.mp4"]
     assert out.read_bytes() == b"an older movie"
+
+
+def test_simulated_ahead_gives_the_same_states_and_frames(tmp_path):
+    """A movie simulated ahead in a child process (the default) shows exactly the states the same puffs reach in
+    this process (the engine is deterministic for a seed): equal snapshots at every frame time, and the same mp4
+    bytes as a movie simulated and drawn in turn. A failing child is reported, not hung on."""
+    from puffviz.observe import AheadPuffs, Puffs
+    from puffviz.render.frames import frame_times, prepare_scene
+
+    scene, end = prepare_scene("classroom-puff", particles=300, until_y_over_m=30)
+    times = frame_times(end, 5)
+    ahead = AheadPuffs(scene, times, compare=True)
+    here = Puffs(scene, compare=True)
+    try:
+        for t in times:
+            got = ahead.observe(t).snapshots()
+            want = here.observe(t).snapshots()
+            for g, w in zip(got, want):
+                np.testing.assert_array_equal(g.position, w.position)
+                np.testing.assert_array_equal(g.collision_count, w.collision_count)
+        assert ahead.advance_s > 0 and ahead.build_s > 0
+    finally:
+        ahead.close()
+    a, b = tmp_path / "ahead.mp4", tmp_path / "in-turn.mp4"
+    kw = dict(compare=True, frames=4, size=(320, 192), particles=300, until_y_over_m=30, progress=False)
+    render_movie("classroom-puff", a, ahead=True, **kw)
+    render_movie("classroom-puff", b, ahead=False, **kw)
+    import imageio.v2 as iio
+    ra, rb = iio.get_reader(str(a)), iio.get_reader(str(b))
+    for fa, fb in zip(ra, rb):
+        np.testing.assert_array_equal(fa, fb)
+    bad = AheadPuffs(scene, [0.002, 0.001])        # the engine refuses to go back in time
+    try:
+        bad.observe(0.002)
+        with pytest.raises(RuntimeError, match="the simulation failed: ValueError: advance"):
+            bad.observe(0.001)
+    finally:
+        bad.close()

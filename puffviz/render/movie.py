@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..files import OutputError, atomic_path, writable_folder
-from ..observe import Puffs, Writer, observe
+from ..observe import AheadPuffs, Puffs, Writer, observe
 from ..progress import format_duration
 from .frames import MAX_FRAMES, RenderError, check_int, check_size, frame_times, parse_size, prepare_scene
 from .view import COLOR_BY
@@ -46,7 +46,8 @@ class MovieResult:
     end_time: float          # simulated seconds covered (frame k at k * end_time / (frames - 1))
     particles: int
     wall_s: float            # everything, scene building (and numba compilation, if the cache is cold) included
-    simulate_s: float        # building the simulations, advancing them and taking snapshots
+    simulate_s: float        # building the simulations, advancing them and taking snapshots (in the child process
+                             # when simulated ahead: then it overlaps the drawing)
     render_s: float          # updating the scene and rendering + reading back the frames
     encode_s: float          # encoding and writing the frames
 
@@ -181,7 +182,8 @@ class FrameWriter(Writer):
 def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = False, fps: int = DEFAULT_FPS,
                  size=(1280, 720), frames: int | None = None, until_y_over_m: float | None = None,
                  particles: int | None = None, seed: int | None = None, color_by: str = "collisions",
-                 progress: bool = True, stream=None, view_options: dict | None = None) -> MovieResult:
+                 progress: bool = True, stream=None, view_options: dict | None = None,
+                 ahead: bool = True) -> MovieResult:
     """Render a movie of ``scene`` (a name, a path to a .toml, or a :class:`puffviz.scenes.Scene`) to ``out``.
 
     ``out`` ends in .mp4 (H.264; ``size`` (width, height) in multiples of 16) or .gif. ``collisions`` None follows
@@ -190,7 +192,9 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
     mean height reaches ``until_y_over_m`` (default: the scene's), or over the scene's fixed duration.
     ``color_by``: "collisions", "speed" or "species". ``view_options`` go to :class:`puffviz.render.view.PuffView`
     (e.g. ``azimuth``, ``elevation``, ``max_collisions``, ``point_size``). A progress bar with the time left goes
-    to ``stream`` (default stderr) unless ``progress=False``.
+    to ``stream`` (default stderr) unless ``progress=False``. ``ahead`` (default) simulates in a child process while
+    this one draws (:class:`puffviz.observe.AheadPuffs`: the two run on two cores); ``ahead=False`` simulates and
+    draws in turn in this process.
 
     Bad arguments raise :class:`~puffviz.render.frames.RenderError` (a ValueError naming the argument) before
     anything is written. Returns a :class:`MovieResult` with the timing split (simulating, rendering, encoding).
@@ -211,16 +215,24 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
     from .view import PuffView
 
     start = time.perf_counter()
+    times = frame_times(end, frames)
     with atomic_path(out) as tmp:
-        puffs = Puffs(scene, collisions=collisions, compare=compare)
-        view = PuffView(scene, size=size, compare=compare, labels=puffs.labels, color_by=color_by,
-                        n_particles=scene.release.count, **options)
+        if ahead:
+            puffs = AheadPuffs(scene, times, collisions=collisions, compare=compare)
+        else:
+            puffs = Puffs(scene, collisions=collisions, compare=compare)
         try:
-            writer = FrameWriter(view, open_encoder(tmp, fps, suffix))
-            observe(puffs, frame_times(end, frames), [writer], count=True, stream=stream, progress=progress,
-                    label=f"{out.name} ({scene.name}{', compare' if compare else ''})")
+            view = PuffView(scene, size=size, compare=compare, labels=puffs.labels, color_by=color_by,
+                            n_particles=scene.release.count, **options)
+            try:
+                writer = FrameWriter(view, open_encoder(tmp, fps, suffix))
+                observe(puffs, times, [writer], count=True, stream=stream, progress=progress,
+                        label=f"{out.name} ({scene.name}{', compare' if compare else ''})")
+            finally:
+                view.close()
         finally:
-            view.close()
+            if ahead:
+                puffs.close()
     return MovieResult(path=out, frames=frames, size=size, fps=fps, end_time=float(end),
                        particles=scene.release.count, wall_s=time.perf_counter() - start,
                        simulate_s=puffs.build_s + puffs.advance_s + puffs.snapshot_s, render_s=writer.render_s,
