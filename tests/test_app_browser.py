@@ -141,7 +141,7 @@ def test_scene_switch_and_collision_toggle_reach_the_engine(server, browser, tmp
     page.locator(".puff-w-scene select").first.select_option(label=load_scene("hard-sphere-gas").title)
     wait_for(lambda: app.worker.scene is not None and app.worker.scene.name == "hard-sphere-gas"
              and app.frame is not None and app.frame.scene_name == "hard-sphere-gas", 60, "the gas scene")
-    rec = page.locator(".readout").first
+    rec = page.locator(".puff-view3d img").first
     wait_for(lambda: rec.get_attribute("data-scene") == "hard-sphere-gas", 20, "the gas scene on the page")
     assert app.worker.puffs.sims[0].params.drag == "none"
     assert int(rec.get_attribute("data-particles")) == app.particles == 2000

@@ -58,9 +58,9 @@ def test_first_start_shows_progress_then_the_puff(browser, tmp_path, warm_engine
         assert first["status"] == "preparing" and first["t"] == 0.0
         note = p.get_by_text(re.compile("First start only")).first
         note.wait_for(state="visible", timeout=30000)
-        p.get_by_text(re.compile(r"runs without collisions: \d+ kernels compiled so far")).first.wait_for(
+        p.get_by_text(re.compile(r"runs without collisions: \d+ kernels compiled so far", re.I)).first.wait_for(
             state="visible", timeout=30000)
-        assert p.locator(".puff-view3d img").first.get_attribute("src").startswith("data:image/jpeg"), \
+        assert p.locator(".puff-view3d img").first.get_attribute("src").startswith("blob:"), \
             "no picture of the released puff while compiling"
         p.screenshot(path=str(tmp_path / "compiling.png"))
         r = probe.wait_readout(lambda r: r["status"] == "running" and r["t"] > 0.005, timeout=240)

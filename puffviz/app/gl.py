@@ -35,11 +35,12 @@ class DrawTurn:
     picture's Python work lets the GIL go (numpy, VTK): a picture of 20 ms took 100 ms. So such engines advance
     inside :meth:`slice`, and the drawing thread does its Python work inside :meth:`drawing`: each waits for the
     other, instead of for the GIL, and the engines run while the drawing thread renders (VTK's ``Render``, which
-    releases the GIL) or idles. Several engines may be inside :meth:`slice` at once.
+    releases the GIL) or idles.
     """
 
     def __init__(self):
         self._cv = threading.Condition()
+        self._engine = threading.Lock()     # one GIL-holding slice at a time (they could not run together anyway)
         self._drawing = 0
         self._slices = 0
         self._rendering_since = None    # perf_counter() when the drawing thread entered Render, or None
@@ -70,17 +71,23 @@ class DrawTurn:
             self.render_s = 0.8 * self.render_s + 0.2 * wall
 
     @contextlib.contextmanager
-    def slice(self):
-        with self._cv:
-            while self._drawing:
-                self._cv.wait()
-            self._slices += 1
-        try:
-            yield
-        finally:
+    def slice(self, gap: float = 0.0):
+        """Around one engine call that holds the GIL. Such calls run one at a time, and each is followed by ``gap``
+        seconds in which no engine holds the GIL: the page's event loop (sessions, messages) gets its turn even when
+        several sessions play at once."""
+        with self._engine:
             with self._cv:
-                self._slices -= 1
-                self._cv.notify_all()
+                while self._drawing:
+                    self._cv.wait()
+                self._slices += 1
+            try:
+                yield
+            finally:
+                with self._cv:
+                    self._slices -= 1
+                    self._cv.notify_all()
+                if gap > 0:
+                    time.sleep(gap)
 
     @contextlib.contextmanager
     def drawing(self):
@@ -126,6 +133,8 @@ class Canvas:
         self._job = None
         self._drawing = False
         self._closing = False
+        self.free = threading.Event()       # set while no job waits or is drawn
+        self.free.set()
         self.closed = threading.Event()
         self.view = None            # the PuffView (touch it on the drawing thread only; reading settings is fine)
         self._key = None
@@ -146,6 +155,7 @@ class Canvas:
             if self._closing:
                 return
             self._job = job
+            self.free.clear()
         self._service._schedule(self)
 
     def close(self) -> None:
@@ -163,8 +173,12 @@ class Canvas:
             self._drawing = job is not None and not closing
         if closing:
             self._close_view()
+            self.free.set()
             return
         if job is None:
+            with self._lock:
+                if self._job is None:
+                    self.free.set()
             return
         try:
             rgb, error = None, None
@@ -193,6 +207,8 @@ class Canvas:
         finally:
             with self._lock:
                 self._drawing = False
+                if self._job is None:
+                    self.free.set()
 
     def _close_view(self, final: bool = True) -> None:
         if self.view is not None:

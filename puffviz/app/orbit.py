@@ -1,4 +1,9 @@
-"""The streamed 3-D picture as a Panel component: an image that reports drags and wheel turns back to Python."""
+"""The streamed 3-D picture as a Panel component: an image that reports drags and wheel turns back to Python.
+
+The picture travels as bytes (a JPEG in a binary websocket frame, not base64 text inside the JSON message), and
+what it shows (frame number, simulated time, status, camera, ...) travels with it and is written on the image
+element as ``data-`` attributes, so the two always agree.
+"""
 
 from __future__ import annotations
 
@@ -16,7 +21,8 @@ class OrbitImage(JSComponent):
     [dx px, dy px, n] and ``wheel`` [delta, n] (n counts the messages, so equal deltas still trigger).
     """
 
-    src = param.String(default="", doc="the picture as a data: URL")
+    jpeg = param.Bytes(default=None, allow_None=True, doc="the picture, JPEG bytes")
+    meta = param.Dict(default={}, doc="what the picture shows: written on the image as data- attributes")
     drag = param.List(default=[0.0, 0.0, 0], doc="pixels dragged since the last message, and a message count")
     wheel = param.List(default=[0.0, 0], doc="wheel delta since the last message, and a message count")
 
@@ -26,8 +32,22 @@ export function render({ model }) {
   img.alt = '3-D view of the puff (drag to orbit, wheel to zoom)';
   img.draggable = false;
   img.style.cssText = 'width: 100%; height: auto; display: block; cursor: grab; touch-action: none;';
-  if (model.src) { img.src = model.src; }
-  model.on('src', () => { img.src = model.src; });
+  let url = null;
+  const show = () => {
+    if (!model.jpeg) { return; }
+    const next = URL.createObjectURL(new Blob([model.jpeg], { type: 'image/jpeg' }));
+    const old = url;
+    url = next;
+    img.src = next;
+    if (old) { setTimeout(() => URL.revokeObjectURL(old), 1000); }
+  };
+  const tag = () => {
+    for (const [k, v] of Object.entries(model.meta || {})) { img.dataset[k] = String(v); }
+  };
+  tag();
+  show();
+  model.on('meta', tag);
+  model.on('jpeg', show);
   let last = null, dx = 0, dy = 0, dw = 0, n = 0, timer = null;
   const flush = () => {
     timer = null;

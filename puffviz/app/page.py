@@ -25,7 +25,6 @@ the worker reads before its next frame. Closing the tab stops the worker (``pn.s
 
 from __future__ import annotations
 
-import base64
 import math
 import time
 import weakref
@@ -120,6 +119,8 @@ class PuffApp(pn.viewable.Viewer):
         self._frame = None
         self._frames_shown = []         # wall times of frames put on the page
         self._plots_at = 0.0            # wall time of the last plot update
+        self._plots_key = None
+        self._readout_said = None
         self._progress_text = None
         self._callback = None
         self._closed = False
@@ -302,10 +303,16 @@ class PuffApp(pn.viewable.Viewer):
             return      # plain Python (no server, no notebook): the caller refreshes by hand
         self._callback = pn.state.add_periodic_callback(self.refresh, period=PULL_PERIOD_MS)
         self._callback.log = False
+        doc = pn.state.curdoc
         try:
             pn.state.on_session_destroyed(self.close)
         except Exception:  # noqa: BLE001 - a notebook has no session to destroy; close() stops it by hand
             pass
+        if doc is not None and self._served:
+            # the tab's connection is gone: stop at once. (Bokeh discards the session itself a little later, but only
+            # when no callback of it is waiting for the document, which a page refreshed every few ms rarely is.)
+            from bokeh.events import ConnectionLost
+            doc.on_event(ConnectionLost, self.close)
 
     # -------------------------------------------------------------- messages
     def message(self, text: str, kind: str = "danger") -> None:
@@ -353,11 +360,16 @@ class PuffApp(pn.viewable.Viewer):
                     self._plots.update(frame, self._sl_points)
                     self._plots_at = now
             if frame.jpeg is not None:
-                self.image.src = "data:image/jpeg;base64," + base64.b64encode(frame.jpeg).decode("ascii")
+                self.image.param.update(meta=self._frame_meta(frame), jpeg=frame.jpeg)
                 self._frames_shown.append(now)
             while self._frames_shown and now - self._frames_shown[0] > RATE_WINDOW:
                 self._frames_shown.pop(0)
-            self.readout.object = self._readout_html(frame)
+            # the readout's text follows as the plots do (a paragraph of HTML redrawn 30 times a second costs the
+            # browser more than the picture), and at once when what it says changes otherwise
+            said = (self._status(frame), frame.view, frame.run_id, frame.progress)
+            if plots_due or frame.statistics is None or said != self._readout_said:
+                self._readout_said = said
+                self.readout.object = self._readout_html(frame)
             if self.playing and frame.finished:
                 self.playing = False
         if not self._served and plots_due:
@@ -370,6 +382,16 @@ class PuffApp(pn.viewable.Viewer):
         return frame
 
     def _new_plots(self, frame: Frame) -> None:
+        """The plots of a new run: the same figures emptied when the layout is the same (a restart keeps the page's
+        models, so nothing piles up in the document), new ones otherwise."""
+        lag = frame.statistics[0].lag
+        key = (frame.gas is not None, tuple(frame.labels), tuple(frame.species), tuple(frame.stations),
+               float(lag[-1]) if len(lag) else 0.0)
+        if self._plots is not None and key == self._plots_key:
+            self._plots.reset()
+            self._shown_run = frame.run_id
+            return
+        self._plots_key = key
         if frame.gas is not None:
             self._plots = GasPlots(frame.labels)
             self._sl_points = None
@@ -394,15 +416,23 @@ class PuffApp(pn.viewable.Viewer):
             return 0.0
         return (len(f) - 1) / max(f[-1] - f[0], 1e-9)
 
-    def _readout_html(self, f: Frame) -> str:
+    @staticmethod
+    def _status(f: Frame) -> str:
         if f.progress is not None:
-            status = "preparing"
-        elif f.finished:
-            status = "finished"
-        elif f.running:
-            status = "running"
-        else:
-            status = "paused"
+            return "preparing"
+        if f.finished:
+            return "finished"
+        return "running" if f.running else "paused"
+
+    def _frame_meta(self, f: Frame) -> dict:
+        """What the picture shows, as the image's data- attributes (what scripts and tests read)."""
+        v = f.view
+        return dict(seq=f.seq, run=f.run_id, t=f"{f.time:.6f}", status=self._status(f), labels="|".join(f.labels),
+                    azimuth=f"{v.azimuth:g}", colorBy=v.color_by, particles=f.n_particles, scene=f.scene_name,
+                    collisions="|".join(str(c) for c in f.collisions))
+
+    def _readout_html(self, f: Frame) -> str:
+        status = self._status(f)
         cols = f.labels
         head = "".join(f"<th>{c}</th>" for c in cols) if len(cols) > 1 else "<th></th>"
         rows = [("y/M of the puff", [f"{y:.1f}" for y in f.y_over_m]),

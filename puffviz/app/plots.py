@@ -95,6 +95,16 @@ class Plots:
         self.n_rows = 0
         self.reference = None
 
+    def reset(self) -> None:
+        """Empty every curve for a new run of the same layout (the figures and sources stay in the page)."""
+        self.ts.data = {k: [] for k in self.ts.data}
+        self.r11.data = {k: [] for k in self.r11.data}
+        for src in self.origin:
+            src.data = {"t": [], "x2": []}
+        self.sl.data = {"t": [], "x2": []}
+        self.n_rows = 0
+        self.reference = None
+
     def update(self, frame, sl_points) -> None:
         """New statistics rows (stream), the whole R11 curves and the reference curves, from one frame."""
         stats = frame.statistics
@@ -176,6 +186,14 @@ class GasPlots:
         self.fig_rate.legend.location = "bottom_right"
         self.figures = [self.fig_speed, self.fig_rate]
         self.n_rows = 0          # (the interface of Plots)
+
+    def reset(self) -> None:
+        """Empty every curve for a new run of the same layout."""
+        for src in self.hist:
+            src.data = {"left": [], "right": [], "top": []}
+        for src in self.curve:
+            src.data = {"v": [], "pdf": []}
+        self.rate.data = {k: [] for k in self.rate.data}
 
     def update(self, frame, sl_points=None) -> None:
         """The histogram and curve of this frame (replaced), and one more point of each rate (streamed)."""

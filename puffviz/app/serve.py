@@ -16,7 +16,9 @@ from __future__ import annotations
 import asyncio
 import copy
 import json
+import logging
 import signal
+import sys
 
 import panel as pn
 import param
@@ -29,10 +31,10 @@ URL_PARAMETERS = {"scene": "scene", "particles": "particles", "collisions": "col
                   "color_by": "color_by", "playing": "play"}
 ROUTE = "puff"
 TITLE = "puffviz"
-# a closed tab is noticed within about two seconds, which stops that tab's worker (Bokeh's defaults take up to
-# ~30 s, during which a playing tab would go on computing)
-SESSION_CHECK_MS = 1000
-SESSION_LIFETIME_MS = 1000
+# a closed tab is noticed within about a second, which stops that tab's worker (Bokeh's defaults take up to ~30 s,
+# during which a playing tab would go on computing)
+SESSION_CHECK_MS = 500
+SESSION_LIFETIME_MS = 500
 
 
 def url_settings(query: dict) -> tuple:
@@ -99,6 +101,12 @@ def serve(port: int = 5006, address: str | None = None, show: bool = False, allo
     """Serve :func:`page` at ``/puff`` on ``port`` until Ctrl-C or SIGTERM (``puffviz app``), then stop cleanly:
     the event loop ends, the server closes, and :func:`shutdown` ends the app's threads before the interpreter
     does."""
+    logger = logging.getLogger("puffviz")
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
     prepare()
     server = pn.serve({ROUTE: page}, port=port, address=address, show=show, title=TITLE,
                       websocket_origin=allow_origin, liveness=True, start=False,

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import atexit
 import dataclasses
+import logging
 import math
 import threading
 import time
@@ -50,11 +51,16 @@ VIEW_SIZE = (1024, 576)        # pixels of the 3-D picture (16:9; the page scale
 JPEG_QUALITY = 80
 DEFAULT_SCENE = "copper"
 RATE_WINDOW = 2.0              # s of wall time over which frame, event and simulation rates are measured
+ENGINE_THREADS = 1             # engine threads per session (numba's count for the worker thread)
 LARGE_PUFF = 40_000            # particles per puff above which they are drawn as flat points (cheaper than spheres)
 
 _WORKERS = weakref.WeakSet()
+log = logging.getLogger("puffviz.app")
 _HOLDS_GIL = {}                # compile job ("free", "collisions") -> does its engine hold the GIL while advancing?
 PROBE_MIN_WALL = 0.015         # s: a slice at least this long tells whether the engine holds the GIL
+GIL_GAP = 0.0005               # s without an engine holding the GIL after each slice of one that does (at least),
+GIL_SHARE = 0.1                # a tenth of the slice, for the page's event loop and the other threads,
+GIL_GAP_MAX = 0.003            # at most this
 PROBE_WALL = 0.025             # s: the slice that measures it
 
 
@@ -271,6 +277,9 @@ class PuffWorker:
 
     # -------------------------------------------------------------- the thread
     def _loop(self) -> None:
+        # one engine thread per session: the other core is left to the drawing (and to the other sessions)
+        import numba
+        numba.set_num_threads(ENGINE_THREADS)
         try:
             while not self._stop.is_set():
                 self._once()
@@ -279,6 +288,7 @@ class PuffWorker:
         finally:
             self.puffs = None
             self.canvas.close()
+            log.info("session worker stopped at %.3f (wall clock)", time.time())
 
     def _once(self) -> None:
         self._wake.clear()
@@ -344,8 +354,13 @@ class PuffWorker:
         if not full:
             dt = min(dt, self._credit)
             if dt < MIN_STEP:
-                # slow motion is ahead of the clock: wait for the next picture's time (a control wakes it)
-                self._wake.wait(max(0.0, min(FRAME_PERIOD, self._last_publish + FRAME_PERIOD - now)))
+                # slow motion is ahead of the clock: wait for the next picture's time, or for the canvas to be free
+                # when that time has come (a control wakes it)
+                due_in = self._last_publish + FRAME_PERIOD - now
+                if due_in > 0:
+                    self._wake.wait(min(FRAME_PERIOD, due_in))
+                else:
+                    self.canvas.free.wait(FRAME_PERIOD)
                 return
         dt = max(dt, MIN_STEP)
         self._advance_to(min(self._end, t + dt))
@@ -360,13 +375,14 @@ class PuffWorker:
         holds = _HOLDS_GIL.get(kind, True)      # until measured: take turns (always correct, at worst slower)
         try:
             if kind not in _HOLDS_GIL and self._cost is not None and self._cost * (target - now) >= PROBE_MIN_WALL:
-                with self.canvas.turn.slice():
+                with self.canvas.turn.slice(GIL_GAP):
                     _, wall, woke = _probe_gil(lambda: self.puffs.advance(target))
                 # a free thread wakes about every 0.6 ms; an engine holding the GIL lets it wake at most twice
                 _HOLDS_GIL[kind] = woke < 0.2 * wall / 0.0006
             elif holds:
                 t0 = time.perf_counter()
-                with self.canvas.turn.slice():
+                with self.canvas.turn.slice(min(GIL_GAP_MAX, max(GIL_GAP, GIL_SHARE * (self._cost or 0.0)
+                                                                 * (target - now)))):
                     self.puffs.advance(target)
                 wall = time.perf_counter() - t0
             else:
@@ -383,7 +399,6 @@ class PuffWorker:
             self._finished = True
             with self._lock:
                 self._running = False
-        # the engine may hold the GIL for the whole call: give the drawing thread and the page their turn
         time.sleep(0)
 
     def _fail(self, what: str, err: BaseException) -> None:

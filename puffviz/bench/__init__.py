@@ -14,7 +14,8 @@ the headline numbers, the source of the README's speed table) and ``results.json
     scaling.py        time per simulated second from 10^3 to 10^6 particles
     totals.py         what sets the collision total (volume fraction, turbulence, seed)
     sweep.py          the same sweep on 1 and 2 local Dask workers
-    app.py            the app in Chromium (browser.py drives it): view rate, first frame, latency, plot lag
+    app.py            the app in Chromium (browser.py drives it): view rate, first start, pace, latency, plot lag
+    soak.py           the app for 30 minutes in three tabs, and ten clean stops
 
 A new measurement is a new module with one ``section_NAME(cfg) -> SectionResult`` and a line in :data:`SECTIONS`.
 """
@@ -33,6 +34,7 @@ from .framework import BenchError, Config, SectionResult, write_report
 from .movie import section_movie
 from .neighbours import section_neighbours
 from .scaling import section_scaling
+from .soak import section_soak
 from .sweep import section_sweep
 from .totals import section_totals
 
@@ -46,6 +48,7 @@ SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
     "totals": ("what sets the copper collision total: volume fraction, turbulence, seed", section_totals),
     "sweep": ("the same sweep on 1 and 2 local Dask workers: speed-up, overhead per run", section_sweep),
     "app": ("the app in Chromium: view updates per second, first frame, control latency, plot lag", section_app),
+    "soak": ("the app for 30 minutes in three tabs: memory, errors, workers stopping, clean SIGTERM", section_soak),
 }
 
 

@@ -1,9 +1,9 @@
 """Driving the served app in a real browser: the server in its own process, Chromium through Playwright, and a
 probe that records, with the page's own clock, what the page shows.
 
-The probe records every change of the 3-D picture (a new JPEG in the image), every change of the readouts (which
-carry the frame's number, simulated time, status, camera and colour) and of the plotted time series (the last time
-in its Bokeh data source). The ``app`` bench section (:mod:`.app`) and the browser tests use these pieces.
+The probe records every change of the 3-D picture (a new JPEG in the image), every change of what the picture says
+it shows (its data- attributes: the frame's number, simulated time, status, camera and colour; the probe's
+"readouts") and of the plotted time series (the last time in its Bokeh data source). The ``app`` bench section (:mod:`.app`) and the browser tests use these pieces.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import numpy as np
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-# with ``panel serve``: sessions whose tab has closed are destroyed (and their worker stopped) within about two
-# seconds (``puffviz app`` sets the same itself)
-SESSION_FLAGS = ["--check-unused-sessions", "1000", "--unused-session-lifetime", "1000"]
+# with ``panel serve``: sessions whose tab has closed are destroyed (and their worker stopped) within about a
+# second (``puffviz app`` sets the same itself)
+SESSION_FLAGS = ["--check-unused-sessions", "500", "--unused-session-lifetime", "500"]
 
 
 def chromium_executable() -> str | None:
@@ -163,19 +163,19 @@ PROBE_JS = r"""
     }
     if (img) {
       const src = img.getAttribute('src') || '';
-      const key = src.length + ':' + src.slice(-48);
-      if (key !== lastSrc) { lastSrc = key; P.img.push(now); }
-    }
-    const ro = P.find('ro', '.readout[data-seq]');
-    if (ro && ro.dataset.seq !== lastSeq) {
-      lastSeq = ro.dataset.seq;
-      P.ro.push([now, Number(ro.dataset.seq), Number(ro.dataset.run), Number(ro.dataset.t), ro.dataset.status,
-                 Number(ro.dataset.azimuth), ro.dataset.colorBy, ro.dataset.labels, ro.dataset.collisions]);
+      if (src !== lastSrc) { lastSrc = src; P.img.push(now); }
+      const ro = img.dataset;
+      if (ro.seq !== undefined && ro.seq !== lastSeq) {
+        lastSeq = ro.seq;
+        P.ro.push([now, Number(ro.seq), Number(ro.run), Number(ro.t), ro.status, Number(ro.azimuth), ro.colorBy,
+                   ro.labels, ro.collisions]);
+      }
     }
     let tPlot = null;
     if (window.Bokeh) {
       for (const doc of window.Bokeh.documents) {
-        const src = doc.get_model_by_name('puff-timeseries');
+        let src = null;
+        try { src = doc.get_model_by_name('puff-timeseries'); } catch (e) { src = null; }
         if (src) { const t = src.data.t; tPlot = t && t.length ? Number(t[t.length - 1]) : -1; break; }
       }
     }
