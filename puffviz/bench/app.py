@@ -156,10 +156,15 @@ def view_rate(page, probe: PageProbe, seconds: float, settle: float = 1.0) -> di
 
 def watch_whole(page, probe: PageProbe, timeout: float = 300.0) -> float:
     """Wall seconds from pressing Play at the release to the page showing the end of the run."""
-    click(page, "↺  Reset")
+    if probe.readout()["status"] == "running":
+        click(page, "Pause")
+        probe.wait_readout(lambda r: r["status"] != "running", timeout=30, after=probe.last_input())
     run = probe.readout()["run"]
-    probe.wait_readout(lambda r: r["run"] > run and r["t"] == 0.0, timeout=60, after=probe.last_input())
+    click(page, "↺  Reset")
+    probe.wait_readout(lambda r: r["run"] > run, timeout=60, after=probe.last_input())
     time.sleep(0.5)
+    if probe.readout()["status"] == "running" or probe.readout()["t"] > 0:
+        raise RuntimeError(f"the page did not go back to the release: {probe.readout()}")
     click(page, "Play")
     start = probe.last_input()
     r = probe.wait_readout(lambda r: r["status"] == "finished", timeout=timeout, after=start)
