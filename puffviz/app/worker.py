@@ -24,6 +24,7 @@ becomes the latest frame, with its message; the worker carries on.
 from __future__ import annotations
 
 import atexit
+import collections
 import dataclasses
 import logging
 import math
@@ -44,6 +45,7 @@ from .gas import GasMeter
 FRAME_RATE = 30.0              # pictures per second at most
 FRAME_PERIOD = 1.0 / FRAME_RATE
 SLICE_WALL = 0.008             # s of wall time per engine call while running (the engine may hold the GIL)
+MIN_SLICE_WALL = 0.004         # s: never shorter (the drawing thread then waits for the rest of a slice)
 MIN_STEP = 1e-6                # s: the smallest simulated step of a slice
 SLOW_CATCH_UP = 0.25           # s of wall time that slow motion may catch up after a late loop
 MAX_SPEED = 1000.0             # ms/s: the speed control's top, which means "as fast as the engine runs"
@@ -62,6 +64,40 @@ GIL_GAP = 0.0005               # s without an engine holding the GIL after each 
 GIL_SHARE = 0.1                # a tenth of the slice, for the page's event loop and the other threads,
 GIL_GAP_MAX = 0.003            # at most this
 PROBE_WALL = 0.025             # s: the slice that measures it
+
+
+class SliceCost:
+    """Wall time of an engine call as a fixed part plus a part proportional to the simulated time it covers,
+    wall = overhead + rate x dt, fitted to the last calls. (One number, wall / dt, runs away: short slices look
+    expensive because of the fixed part, so the next slice is made shorter still.)"""
+
+    def __init__(self, keep: int = 24):
+        self._samples = collections.deque(maxlen=keep)
+        self.overhead = 0.0
+        self.rate = None            # wall s per simulated s, without the fixed part
+
+    def add(self, dt: float, wall: float) -> None:
+        if dt <= 0:
+            return
+        self._samples.append((dt, wall))
+        d = np.array(self._samples)
+        x, y = d[:, 0], d[:, 1]
+        if len(d) >= 4 and np.ptp(x) > 0.2 * x.mean():
+            c, o = np.polyfit(x, y, 1)
+            if c > 0 and 0 <= o <= y.min():
+                self.rate, self.overhead = float(c), float(o)
+                return
+        # not enough spread in dt to tell the parts apart: all of it proportional, with the overhead kept
+        self.overhead = min(self.overhead, float(y.min()))
+        self.rate = max(float(np.mean(np.maximum(y - self.overhead, 1e-9) / x)), 1e-9)
+
+    def step_for(self, wall: float) -> float:
+        """Simulated seconds that take about ``wall`` seconds (at least three times the fixed part)."""
+        wall = max(wall, MIN_SLICE_WALL, 3.0 * self.overhead)
+        return (wall - self.overhead) / self.rate
+
+    def wall_for(self, dt: float) -> float:
+        return self.overhead + self.rate * dt
 
 
 def _probe_gil(call) -> tuple:
@@ -194,7 +230,7 @@ class PuffWorker:
         self._end = math.inf
         self._finished = False
         self._error = None
-        self._cost = None            # wall s per simulated s of the last slices
+        self._cost = None            # SliceCost of this run's engine calls (None before the first)
         self._history = []           # (wall, sim time, events, collisions) at pictures while running
         self._origins = []
         self._gas = None
@@ -341,16 +377,16 @@ class PuffWorker:
         self._clock = now
         t = self.puffs.time
         dt = self._end - t
-        if self._cost is None:
+        if self._cost is None or self._cost.rate is None:
             dt = min(dt, self.scene.params.sample_interval)        # the first slice of a run learns its cost
-        elif self._cost > 0:
+        else:
             if self._gil_kind not in _HOLDS_GIL:
                 wall = PROBE_WALL                                   # long enough to tell whether it holds the GIL
             elif _HOLDS_GIL[self._gil_kind]:
                 wall = self.canvas.turn.window(SLICE_WALL)         # end about when the drawing thread wants its turn
             else:
                 wall = SLICE_WALL
-            dt = min(dt, wall / self._cost)
+            dt = min(dt, self._cost.step_for(wall))
         if not full:
             dt = min(dt, self._credit)
             if dt < MIN_STEP:
@@ -373,18 +409,20 @@ class PuffWorker:
             return
         kind = self._gil_kind
         holds = _HOLDS_GIL.get(kind, True)      # until measured: take turns (always correct, at worst slower)
+        cost = self._cost
+        known = cost is not None and cost.rate is not None
         try:
-            if kind not in _HOLDS_GIL and self._cost is not None and self._cost * (target - now) >= PROBE_MIN_WALL:
+            if kind not in _HOLDS_GIL and known and cost.wall_for(target - now) >= PROBE_MIN_WALL:
                 with self.canvas.turn.slice(GIL_GAP):
                     _, wall, woke = _probe_gil(lambda: self.puffs.advance(target))
                 # a free thread wakes about every 0.6 ms; an engine holding the GIL lets it wake at most twice
                 _HOLDS_GIL[kind] = woke < 0.2 * wall / 0.0006
             elif holds:
-                t0 = time.perf_counter()
-                with self.canvas.turn.slice(min(GIL_GAP_MAX, max(GIL_GAP, GIL_SHARE * (self._cost or 0.0)
-                                                                 * (target - now)))):
+                gap = GIL_GAP if not known else min(GIL_GAP_MAX, max(GIL_GAP, GIL_SHARE * cost.wall_for(target - now)))
+                with self.canvas.turn.slice(gap):
+                    t0 = time.perf_counter()
                     self.puffs.advance(target)
-                wall = time.perf_counter() - t0
+                    wall = time.perf_counter() - t0
             else:
                 t0 = time.perf_counter()
                 self.puffs.advance(target)
@@ -393,8 +431,9 @@ class PuffWorker:
             self._fail("the simulation step failed", err)
             return
         self._since_publish += wall
-        cost = wall / (target - now)
-        self._cost = cost if self._cost is None else 0.7 * self._cost + 0.3 * cost
+        if self._cost is None:
+            self._cost = SliceCost()
+        self._cost.add(target - now, wall)
         if target >= self._end:
             self._finished = True
             with self._lock:
