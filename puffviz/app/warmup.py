@@ -169,7 +169,8 @@ def stop_children() -> None:
 # What a child runs (with ``python -c``, so that it imports the engine and the scenes only, not the app): one small
 # run of its kind, which compiles (or loads) every kernel that kind of run needs, and a JSON line per event.
 CHILD_SCRIPT = r"""
-import importlib, json, pkgutil, sys
+import importlib, json, os, pkgutil, sys
+os.nice(5)      # the server's own start (its first pages and pictures) goes first; idle cores are used all the same
 from numba.core import event
 import numba
 
