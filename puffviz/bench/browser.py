@@ -1,9 +1,9 @@
 """Driving the served app in a real browser: the server in its own process, Chromium through Playwright, and a
 probe that records, with the page's own clock, what the page shows.
 
-The probe records every change of the 3-D picture (a new JPEG in the image), every change of the readouts (which
-carry the frame's number, simulated time, status, camera and colour) and of the plotted time series (the last time
-in its Bokeh data source). The ``app`` bench section (:mod:`.app`) and the browser tests use these pieces.
+The probe records every change of the 3-D picture (a new JPEG in the image), every change of what the picture says
+it shows (its data- attributes: the frame's number, simulated time, status, camera and colour; the probe's
+"readouts") and of the plotted time series (the last time in its Bokeh data source). The ``app`` bench section (:mod:`.app`) and the browser tests use these pieces.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import numpy as np
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-# with ``panel serve``: sessions whose tab has closed are destroyed (and their worker stopped) within about two
-# seconds (``puffviz app`` sets the same itself)
-SESSION_FLAGS = ["--check-unused-sessions", "1000", "--unused-session-lifetime", "1000"]
+# with ``panel serve``: sessions whose tab has closed are destroyed (and their worker stopped) within about a
+# second (``puffviz app`` sets the same itself)
+SESSION_FLAGS = ["--check-unused-sessions", "500", "--unused-session-lifetime", "500"]
 
 
 def chromium_executable() -> str | None:
@@ -60,18 +60,29 @@ class ServedApp:
     """The app served in a child process on a free port: ``puffviz app``, or ``panel serve APP_FILE`` when
     ``app_file`` is given (e.g. the checkout's apps/puff.py); ``url(query)`` for the page.
 
-    ``start_s``: from starting the process to the server answering ``/liveness``.
+    ``start_s``: from starting the process to the server answering ``/liveness``. The server's output goes to
+    ``log_path`` (default: a temporary file), readable with :meth:`log_text`; :meth:`stop` ends it with SIGTERM, as
+    a service manager would, and returns its exit status.
     """
 
     def __init__(self, app_file=None, timeout: float = 90.0, env: dict | None = None, log_path=None, cwd=None):
+        import tempfile
         self.port = free_port()
         self.started_at = time.perf_counter()
         if app_file is None:
             cmd = [sys.executable, "-m", "puffviz", "app", "--port", str(self.port), "--address", "127.0.0.1"]
         else:
-            cmd = [sys.executable, "-m", "panel", "serve", str(app_file), "--port", str(self.port), "--address",
-                   "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{self.port}", "--liveness", *SESSION_FLAGS]
-        self._log = open(log_path, "wb") if log_path else subprocess.DEVNULL
+            cmd = [sys.executable, "-m", "panel", "serve", str(app_file), "--warm", "--port", str(self.port),
+                   "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{self.port}", "--liveness",
+                   *SESSION_FLAGS]
+        if log_path is None:
+            self._log = tempfile.NamedTemporaryFile(prefix="puffviz-served-", suffix=".log", delete=False)
+            self.log_path = self._log.name
+            self._temporary_log = True
+        else:
+            self._temporary_log = False
+            self._log = open(log_path, "wb")
+            self.log_path = str(log_path)
         self.proc = subprocess.Popen(cmd, cwd=cwd, stdout=self._log, stderr=subprocess.STDOUT,
                                      env={**os.environ, **(env or {})})
         end = time.monotonic() + timeout
@@ -93,22 +104,33 @@ class ServedApp:
     def url(self, query: str = "") -> str:
         return f"http://127.0.0.1:{self.port}/puff" + (f"?{query}" if query else "")
 
-    def close(self) -> None:
+    def stop(self, timeout: float = 20.0) -> int:
+        """SIGTERM, then wait for the exit (SIGKILL after ``timeout`` s); the exit status (negative: a signal)."""
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
-                self.proc.wait(10)
+                self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
-        if self._log is not subprocess.DEVNULL:
+        if not self._log.closed:
             self._log.close()
+        return self.proc.returncode
+
+    def log_text(self) -> str:
+        with open(self.log_path, "rb") as f:
+            return f.read().decode("utf-8", "replace")
+
+    def close(self) -> None:
+        self.stop(10.0)
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+        if self._temporary_log:
+            os.unlink(self.log_path)
 
 
 PROBE_JS = r"""
@@ -141,19 +163,19 @@ PROBE_JS = r"""
     }
     if (img) {
       const src = img.getAttribute('src') || '';
-      const key = src.length + ':' + src.slice(-48);
-      if (key !== lastSrc) { lastSrc = key; P.img.push(now); }
-    }
-    const ro = P.find('ro', '.readout[data-seq]');
-    if (ro && ro.dataset.seq !== lastSeq) {
-      lastSeq = ro.dataset.seq;
-      P.ro.push([now, Number(ro.dataset.seq), Number(ro.dataset.run), Number(ro.dataset.t), ro.dataset.status,
-                 Number(ro.dataset.azimuth), ro.dataset.colorBy, ro.dataset.labels, ro.dataset.collisions]);
+      if (src !== lastSrc) { lastSrc = src; P.img.push(now); }
+      const ro = img.dataset;
+      if (ro.seq !== undefined && ro.seq !== lastSeq) {
+        lastSeq = ro.seq;
+        P.ro.push([now, Number(ro.seq), Number(ro.run), Number(ro.t), ro.status, Number(ro.azimuth), ro.colorBy,
+                   ro.labels, ro.collisions]);
+      }
     }
     let tPlot = null;
     if (window.Bokeh) {
       for (const doc of window.Bokeh.documents) {
-        const src = doc.get_model_by_name('puff-timeseries');
+        let src = null;
+        try { src = doc.get_model_by_name('puff-timeseries'); } catch (e) { src = null; }
         if (src) { const t = src.data.t; tPlot = t && t.length ? Number(t[t.length - 1]) : -1; break; }
       }
     }

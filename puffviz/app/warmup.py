@@ -1,0 +1,207 @@
+"""Getting the engine ready before the first visitor: numba's kernels compiled in the background from server start.
+
+On a fresh machine numba compiles the engine's kernels on first use (tens of seconds with collisions); later starts
+load them from numba's on-disk cache in a fraction of a second. :func:`start` (called when the server starts, by
+``puffviz app`` and by ``apps/puff.py``) compiles them in two child processes at once, one for runs without
+collisions and one for runs with them, so that the two use both cores and the server's own thread keeps serving
+pages meanwhile (a compile in the server process would hold the GIL for long stretches). Each child reports every
+kernel it compiles; :func:`status` gives the page what to show ("first start only": what is being waited for, how
+many kernels are done, how long it has taken), and :func:`wait` lets a session's worker wait for the kernels its
+run needs, after which building the run loads them from the cache.
+
+A child that fails (or cannot start) is reported as failed and the session builds its run itself, compiling in
+its own thread as before: slower, never wrong.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+JOBS = ("free", "collisions")          # runs without collisions, runs with them
+JOB_TITLES = {"free": "runs without collisions", "collisions": "runs with collisions"}
+
+_LOCK = threading.Lock()
+_STATE = {}                            # job -> dict(state, compiled, started, finished, error)
+_PROCS = {}
+_DONE = {job: threading.Event() for job in JOBS}
+
+
+def start(jobs=JOBS, env: dict | None = None) -> None:
+    """Start the children that compile the kernels of ``jobs`` (once per process; later calls do nothing).
+    ``env``: extra environment variables of the children (e.g. another ``NUMBA_CACHE_DIR``)."""
+    with _LOCK:
+        for job in jobs:
+            if job in _STATE:
+                continue
+            _STATE[job] = dict(state="starting", compiled=[], started=time.monotonic(), finished=None, error=None)
+            _DONE[job].clear()
+            threading.Thread(target=_run_child, args=(job, dict(env or {})), name=f"puffviz-warmup-{job}",
+                             daemon=True).start()
+
+
+def reset() -> None:
+    """End the children and forget every job, so that :func:`start` starts afresh (for tests)."""
+    stop_children()
+    with _LOCK:
+        started = list(_STATE)
+    for job in started:
+        _DONE[job].wait(10)
+    with _LOCK:
+        _STATE.clear()
+
+
+def _run_child(job: str, extra_env: dict) -> None:
+    env = {**os.environ, **extra_env}
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", CHILD_SCRIPT, job], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env)
+    except OSError as err:
+        _finish(job, f"could not start the compiling process: {err}")
+        return
+    with _LOCK:
+        _PROCS[job] = proc
+        _STATE[job]["state"] = "compiling"
+    ok = False
+    for line in proc.stdout:
+        try:
+            msg = json.loads(line)
+        except ValueError:
+            continue
+        with _LOCK:
+            if "kernel" in msg:
+                _STATE[job]["compiled"].append(msg["kernel"])
+            if "total" in msg:
+                _STATE[job]["total"] = int(msg["total"])
+        if msg.get("ready"):
+            ok = True
+    err = proc.stderr.read()
+    rc = proc.wait()
+    if ok and rc == 0:
+        _finish(job, None)
+    else:
+        last = err.strip().splitlines()[-1] if err.strip() else f"exit status {rc}"
+        _finish(job, f"compiling failed ({last})")
+
+
+def _finish(job: str, error: str | None) -> None:
+    with _LOCK:
+        s = _STATE[job]
+        s["state"] = "ready" if error is None else "failed"
+        s["error"] = error
+        s["finished"] = time.monotonic()
+        _PROCS.pop(job, None)
+    _DONE[job].set()
+
+
+def job_for(collisions: bool) -> str:
+    return "collisions" if collisions else "free"
+
+
+def status() -> dict:
+    """{job: dict(state "idle"|"starting"|"compiling"|"ready"|"failed", compiled (count), total, seconds, error)}."""
+    now = time.monotonic()
+    with _LOCK:
+        out = {}
+        for job in JOBS:
+            s = _STATE.get(job)
+            if s is None:
+                out[job] = dict(state="idle", compiled=0, total=None, seconds=0.0, error=None)
+                continue
+            end = s["finished"] if s["finished"] is not None else now
+            out[job] = dict(state=s["state"], compiled=len(set(s["compiled"])), total=s.get("total"),
+                            seconds=end - s["started"], error=s["error"])
+        return out
+
+
+def pending(jobs) -> list:
+    """The jobs among ``jobs`` that were started and are still compiling."""
+    st = status()
+    return [j for j in jobs if st[j]["state"] in ("starting", "compiling")]
+
+
+def wait(jobs, timeout: float | None = None, stop: threading.Event | None = None) -> bool:
+    """Wait until every started job in ``jobs`` has finished (ready or failed); False on timeout or ``stop``."""
+    end = None if timeout is None else time.monotonic() + timeout
+    for job in jobs:
+        if status()[job]["state"] == "idle":
+            continue
+        while not _DONE[job].wait(0.1):
+            if (stop is not None and stop.is_set()) or (end is not None and time.monotonic() > end):
+                return False
+    return True
+
+
+def describe(jobs) -> str | None:
+    """One line for the page while ``jobs`` compile (None when nothing is being waited for)."""
+    st = status()
+    parts = []
+    for job in jobs:
+        s = st[job]
+        if s["state"] not in ("starting", "compiling"):
+            continue
+        parts.append(f"{JOB_TITLES[job]}: {s['compiled']} kernels compiled so far, {s['seconds']:.0f} s")
+    if not parts:
+        return None
+    return ("**First start only:** numba is compiling the engine's kernels (later starts load them from its cache); "
+            "the puff plays as soon as they are ready. " + "; ".join(parts).capitalize() + ".")
+
+
+def stop_children() -> None:
+    """End the compiling children (the server is stopping)."""
+    with _LOCK:
+        procs = list(_PROCS.values())
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+# What a child runs (with ``python -c``, so that it imports the engine and the scenes only, not the app): one small
+# run of its kind, which compiles (or loads) every kernel that kind of run needs, and a JSON line per event.
+CHILD_SCRIPT = r"""
+import importlib, json, os, pkgutil, sys
+os.nice(5)      # the server's own start (its first pages and pictures) goes first; idle cores are used all the same
+from numba.core import event
+import numba
+
+def say(**msg):
+    sys.stdout.write(json.dumps(msg) + "\n")
+    sys.stdout.flush()
+
+class Report(event.Listener):
+    def on_start(self, ev):
+        pass
+    def on_end(self, ev):
+        d = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
+        func = getattr(d, "py_func", None)
+        if func is not None and func.__module__.startswith("engine."):
+            say(kernel=func.__module__ + "." + func.__qualname__)
+
+event.register("numba:compile", Report())
+import engine
+names = set()
+for info in pkgutil.iter_modules(engine.__path__):
+    mod = importlib.import_module("engine." + info.name)
+    for value in vars(mod).values():
+        if isinstance(value, numba.core.registry.CPUDispatcher):
+            names.add(value.py_func.__module__ + "." + value.py_func.__qualname__)
+say(total=len(names))
+from puffviz.scenes import load_scene
+job = sys.argv[1]
+sim = load_scene("classroom-puff").with_changes(particles=200, collisions=job == "collisions").build()
+sim.advance(0.003)
+sim.snapshot()
+sim.statistics()
+sim.counters
+say(ready=True)
+"""
