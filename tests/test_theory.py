@@ -155,14 +155,16 @@ V_H = 1.0         # m/s, mean flow: carries the puff past the stations
 M = 0.0254
 
 
-def _homogeneous_run(stations_k, dt, lag_window, n=40_000, seed=3):
+def _homogeneous_run(stations_k, dt, lag_window, n=40_000, seed=3, eddy_start="synchronised"):
     """Engine run in homogeneous turbulence; stations placed so that the puff's mean height (rising at exactly V_H:
-    no streamwise fluctuation, no gravity) reaches station i at sample stations_k[i]. Returns the Statistics."""
+    no streamwise fluctuation, no gravity) reaches station i at sample stations_k[i]. Returns the Statistics.
+    With the synchronised start every eddy changes at t = j T (the phase of t_s is known); with the stationary
+    start each particle's phase is uniform over a lifetime."""
     from engine import Params, Simulation
     params = Params(turbulence_model="homogeneous", eddy_crossing=False, gravity=0.0, drag="stokes",
                     collisions=False, mean_flow=V_H, homogeneous_variance_lateral=SIGMA2_H,
                     homogeneous_variance_streamwise=0.0, homogeneous_eddy_lifetime=T_H, sample_interval=dt,
-                    lag_window=lag_window, grid_mesh=M,
+                    lag_window=lag_window, grid_mesh=M, eddy_start=eddy_start,
                     stations=tuple((k - 0.5) * dt * V_H / M for k in stations_k))
     d = 50e-6
     mu = params.dynamic_viscosity
@@ -215,6 +217,20 @@ def test_engine_pooled_over_phases_matches_the_model():
     assert np.max(np.abs(discrete - r11_model(st.lag, T_H, TAU_H))) < 5e-3
     assert np.max(np.abs(pooled - r11_model(st.lag, T_H, TAU_H))) < 0.012
     assert np.max(np.abs(pooled - discrete)) < 0.01
+
+
+def test_stationary_start_gives_the_phase_average_at_any_station():
+    """With the stationary start each particle's first eddy keeps a uniform fraction of its life, so the phases at
+    any t_s are uniform over a lifetime and one station's R11 is the phase average r11_model itself, already at a
+    station two lifetimes after the start (the conditional form there differs from it by up to 0.14). The tolerance
+    0.02 is the known-phase test's: ~ 5 standard errors of an R11 estimate from 40,000 particles."""
+    dt = 0.001
+    stations_k = [23, 27, 83]
+    st = _homogeneous_run(stations_k, dt, 0.036, eddy_start="stationary")
+    model = r11_model(st.lag, T_H, TAU_H)
+    for i, k in enumerate(stations_k):
+        err = np.abs(st.r11[i, :, 0] - model)
+        assert np.max(err) < 0.02, (k, np.max(err))
 
 
 # ---------------------------------------------------------------------- the local constants at a station
