@@ -9,6 +9,8 @@ the headline numbers, the source of the README's speed table) and ``results.json
     copper.py         copper without collisions: cold start and warm run, where the time goes
     drag_refresh.py   the error of holding the drag factor fixed against solve_ivp, and its cost
     movie.py          frames per second of ``puffviz movie``, and the share of time simulating
+    compile.py        a first start's compilation, kernel by kernel (empty numba cache, then filled)
+    gas.py            the hard-sphere gas: collisions per second, beside the C code EDMD (--peer-edmd DIR)
     collisions.py     copper with collisions: cold and warm, events per second
     neighbours.py     the engine's neighbour search against cKDTree and freud
     scaling.py        time per simulated second from 10^3 to 10^6 particles
@@ -30,6 +32,8 @@ from .app import section_app
 from .collisions import section_collisions
 from .copper import section_copper
 from .drag_refresh import section_drag_refresh
+from .compile import section_compile
+from .gas import section_gas
 from .framework import BenchError, Config, SectionResult, write_report
 from .movie import section_movie
 from .neighbours import section_neighbours
@@ -42,6 +46,8 @@ SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
     "copper": ("the copper scene without collisions: cold and warm wall time", section_copper),
     "drag-refresh": ("drag refresh interval: error against solve_ivp and cost", section_drag_refresh),
     "movie": ("puffviz movie: frames per second at 1280x720, share of time simulating", section_movie),
+    "compile": ("a first start's compilation, kernel by kernel, with and without collisions", section_compile),
+    "gas": ("hard-sphere gas at 0.05 and 0.10: collisions per second, beside EDMD with --peer-edmd DIR", section_gas),
     "collisions": ("the copper scene with collisions: cold and warm, events per second", section_collisions),
     "neighbours": ("neighbour search: the engine's cell grid against cKDTree and freud", section_neighbours),
     "scaling": ("time per simulated second from 10^3 to 10^6 particles", section_scaling),
@@ -52,7 +58,7 @@ SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
 }
 
 
-def run_bench(out, quick: bool = False, sections=None, log=print) -> dict:
+def run_bench(out, quick: bool = False, sections=None, log=print, peer_edmd=None) -> dict:
     """Run the chosen sections (default: all) and write the report into the folder ``out``.
 
     Returns {section key: SectionResult}. BenchError for an unknown section, before anything runs.
@@ -63,7 +69,7 @@ def run_bench(out, quick: bool = False, sections=None, log=print) -> dict:
     if unknown or not keys:
         raise BenchError(f"unknown section(s) {unknown or keys}; known: {','.join(SECTIONS)}")
     out.mkdir(parents=True, exist_ok=True)
-    cfg = Config(out=out, quick=quick, log=log)
+    cfg = Config(out=out, quick=quick, log=log, peer_edmd=None if peer_edmd is None else Path(peer_edmd))
     results = {}
     t0 = time.perf_counter()
     for k in keys:

@@ -42,6 +42,7 @@ class Config:
     out: Path
     quick: bool = False
     log: Callable[[str], None] = print
+    peer_edmd: Path | None = None                   # the Cell folder of an EDMD checkout (section gas)
 
 
 @dataclasses.dataclass

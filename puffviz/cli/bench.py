@@ -14,6 +14,8 @@ def register(sub) -> None:
     p.add_argument("--out", default="bench-report", metavar="DIR", help="output folder (default: ./bench-report)")
     p.add_argument("--quick", action="store_true", help="small sizes and few repeats (minutes; for tests)")
     p.add_argument("--sections", help=f"comma-separated sections to run (default: all of {','.join(SECTIONS)})")
+    p.add_argument("--peer-edmd", metavar="DIR", help="the Cell folder of a checkout of EDMD "
+                   "(github.com/FSmallenburg/EDMD): section gas compiles and runs it beside the engine")
     p.set_defaults(func=cmd_bench)
 
 
@@ -26,5 +28,12 @@ def cmd_bench(args) -> int:
         if unknown or not sections:
             raise UsageError(f"--sections: unknown section(s) {unknown or [args.sections]}; known: "
                              f"{','.join(SECTIONS)}")
-    run_bench(out_folder(args.out), quick=bool(args.quick), sections=sections)
+    if args.peer_edmd is not None:
+        from ..bench.gas import check_peer_folder
+        from ..bench import BenchError
+        try:
+            check_peer_folder(args.peer_edmd)
+        except BenchError as err:
+            raise UsageError(str(err)) from None
+    run_bench(out_folder(args.out), quick=bool(args.quick), sections=sections, peer_edmd=args.peer_edmd)
     return 0
