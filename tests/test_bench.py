@@ -103,3 +103,65 @@ def test_unknown_section_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(bench.BenchError, match="nonsense"):
         bench.run_bench(tmp_path, sections=["nonsense"])
     assert list(tmp_path.iterdir()) == []      # refused before anything was written
+
+
+def test_gas_rates_follow_enskog_between_the_two_volume_fractions(report):
+    """Over the same simulated time the gas at 0.10 collides more often than at 0.05 by Enskog's factor
+    phi g(sigma) with the Carnahan-Starling contact value g = (1 - phi/2) / (1 - phi)^3: 2.29. With some 4,000 and
+    9,000 collisions in the quick run the count ratio is good to about 2 % (one standard deviation); 10 % is 5."""
+    gas = json.loads((report / "results.json").read_text())["sections"]["gas"]["fractions"]
+    g = lambda phi: (1 - phi / 2) / (1 - phi) ** 3
+    expected = 0.10 * g(0.10) / (0.05 * g(0.05))
+    counts = {phi: gas[phi]["engine_runs"][0]["collisions"] for phi in ("0.05", "0.1")}
+    assert gas["0.05"]["simulated_s"] == gas["0.1"]["simulated_s"]
+    assert counts["0.1"] / counts["0.05"] == pytest.approx(expected, rel=0.10), counts
+    assert "--peer-edmd" in (report / "report.md").read_text()       # without a peer the report says how
+
+
+def test_compile_section_lists_kernels_and_a_scene_without_collisions_compiles_none_of_theirs(report):
+    comp = json.loads((report / "results.json").read_text())["sections"]["compile"]
+    free, coll = comp["without collisions"], comp["with collisions"]
+    assert free["collision_kernels"] == []
+    assert "engine.collisions.run_block" in coll["collision_kernels"]
+    assert free["cold"][0]["kernels"] and free["cold"][0]["compile_s"] > 0
+    assert coll["warm"][0]["compile_s"] == 0.0          # the second process loads every kernel from the cache
+
+
+def test_peer_edmd_folder_is_checked_before_anything_runs(tmp_path, capsys):
+    assert main(["bench", "--sections", "gas", "--out", str(tmp_path / "o"), "--peer-edmd",
+                 str(tmp_path / "nowhere")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    (tmp_path / "Cell").mkdir()
+    (tmp_path / "Cell" / "mdCell.c").write_text("int N = 4000;\n")
+    assert main(["bench", "--sections", "gas", "--out", str(tmp_path / "o"), "--peer-edmd",
+                 str(tmp_path / "Cell")]) == 2
+    err = capsys.readouterr().err
+    assert "mdCell.h" in err and "mt19937ar.c" in err and not (tmp_path / "o").exists()
+
+
+FAKE_PEER = r'''
+#include <stdio.h>
+double maxtime = 10;
+int makesnapshots = 1;
+double writeinterval = 1;
+int initialconfig = 0;
+double packfrac = 0.49;
+int N = 4000;
+int main() { printf("Collisions: %d\n", (int)(N * 1000 + packfrac * 100 + maxtime + initialconfig * 7)); return 0; }
+'''
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler")
+def test_the_peer_is_built_with_the_benchs_settings(tmp_path):
+    """A stand-in for the peer whose reported count encodes its compile-time settings: the bench must set N,
+    the packing fraction, the FCC start and the run length in the copy it compiles, and read the last count."""
+    from puffviz.bench.gas import build_peer, run_peer
+    src = tmp_path / "Cell"
+    src.mkdir()
+    (src / "mdCell.c").write_text(FAKE_PEER)
+    (src / "mdCell.h").write_text("")
+    (src / "mt19937ar.c").write_text("")
+    exe = build_peer(src, tmp_path / "work", 500, 0.1, 20.0)
+    out = run_peer(exe)
+    assert out["collisions"] == 500 * 1000 + 10 + 20 + 7
+    assert (src / "mdCell.c").read_text() == FAKE_PEER          # the user's copy is left as it was

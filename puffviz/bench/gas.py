@@ -77,7 +77,7 @@ def check_peer_folder(folder) -> Path:
     return d
 
 
-def _set_global(src: str, ctype: str, name: str, value: str) -> str:
+def set_peer_setting(src: str, ctype: str, name: str, value: str) -> str:
     pattern = rf"^({ctype}\s+{name}\s*=\s*)[^;]*;"
     out, n = re.subn(pattern, rf"\g<1>{value};", src, count=1, flags=re.M)
     if n != 1:
@@ -95,7 +95,7 @@ def build_peer(folder: Path, work: Path, n: int, phi: float, t_end: float) -> Pa
                                ("double", "packfrac", repr(float(phi))), ("int", "N", str(int(n))),
                                ("double", "writeinterval", repr(float(t_end) / 10)),
                                ("int", "makesnapshots", "0")):
-        src = _set_global(src, ctype, name, value)
+        src = set_peer_setting(src, ctype, name, value)
     (work / "mdCell.c").write_text(src)
     cc = os.environ.get("CC", "cc")
     proc = subprocess.run([cc, *PEER_FLAGS, "mdCell.c", "-o", "md", "-lm"], cwd=work, capture_output=True, text=True,
