@@ -5,14 +5,34 @@ numpy and numba only. Public contract::
     from engine import Params, Simulation
     sim = Simulation.from_arrays(params, positions, velocities, diameters, densities, seed=0)
     sim.advance(t_end); snap = sim.snapshot(); stats = sim.statistics(); log = sim.collision_log()
+
+How it is built. Between events a particle's path is known in closed form (motion.py: exponential relaxation to the
+fluid velocity it sees plus the settling velocity, with the drag factor held over a stretch), so the engine never
+integrates in time: it jumps from event to event. A particle's own events are eddy changes and drag refreshes
+(events.py, eddies.py, flow.py), found exactly along its path. The state is three flat tables (layout.py: a float
+table and an int table with named columns, and one random key per particle; the constants packed in one float
+array), so every kernel takes a handful of arrays, and random numbers are counter-based per particle (rng.py): a run
+is the same however it is advanced and on however many threads.
+
+The driver is chosen from Params, so a run loads and compiles only what its scene needs:
+
+    independent.py   no collisions: each particle runs through its own events, fixed chunks on several threads
+    collisions.py    exact collisions: blocks of time in which each particle's path is enclosed in a ball; pairs
+                     of overlapping balls (neighbours.py, a cell grid) get a contact prediction (contact.py:
+                     the closed-form quadratic root where the pair's relative motion is straight, a safe bracketed
+                     root search where drag curves it); one event queue (calendar.py) orders contacts and own
+                     events; a particle whose path leaves its ball is searched again at once
+    stepped.py       the paper's stepped detection: fixed steps, straight lines, a neighbour rule (an option)
+
+The statistics (sampling.py, stats.py) are streaming sums over the particles at each sample time, taken inside the
+drivers from the closed-form paths. Kernels that share work over threads release the GIL and write only their own
+chunks (threads.py). numba's cache lives in a folder named after the engine's sources (_cache.py).
 """
 
 import os as _os
 
-# The statistics pass is one short parallel region per sample. With OpenMP's default active waiting, idle threads
-# spin between regions and, on a machine with other work, a 0.5 s run took 16-24 s on 2 threads; passive waiting
-# brings it back to 0.5 s (measured, see puffviz bench). Set before numba starts its OpenMP threads; an explicit
-# setting by the user wins.
+# The engine runs no numba parallel regions (threads.py uses Python threads), but code that does and shares the
+# process should not spin its idle OpenMP threads against the engine's: passive waiting, unless the user set it.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from ._cache import configure as _configure_cache  # noqa: E402
