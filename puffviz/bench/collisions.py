@@ -14,7 +14,8 @@ import numpy as np
 from ..scenes import load_scene
 from .framework import SectionResult, fmt_t, stats, subprocess_run, table, timed_run
 
-TARGET_COLLISIONS_WARM_S = 3.0  # the speed target: warm copper run with collisions, 2-core machine
+TARGET_COLLISIONS_WARM_S = 1.5  # the speed target: warm copper run with collisions, 2-core machine
+TARGET_RATIO = 4.0              # ... and at most this many times the run without collisions
 
 
 def section_collisions(cfg) -> SectionResult:
@@ -49,7 +50,8 @@ def section_collisions(cfg) -> SectionResult:
     rows = [
         ["warm advance, with collisions (s)", fmt_t(ws)],
         ["warm advance, same scene without collisions (s)", fmt_t(bs)],
-        ["ratio with / without (paired)", fmt_t(ratio)],
+        ["ratio with / without (paired)", f"{fmt_t(ratio)} (target ≤ {TARGET_RATIO:g}: "
+                                          f"{'met' if ratio['median'] <= TARGET_RATIO else 'not met'})"],
         ["target (full scene warm, with collisions)",
          "n/a in --quick" if cfg.quick else f"<= {TARGET_COLLISIONS_WARM_S} s: "
                                             f"{'met' if ws['median'] <= TARGET_COLLISIONS_WARM_S else 'not met'}"],

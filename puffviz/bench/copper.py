@@ -20,13 +20,13 @@ import numpy as np
 from ..scenes import load_scene
 from .framework import Config, SectionResult, fmt_t, load_average, stats, subprocess_run, table, timed_run
 
-TARGET_WARM_S = 0.3  # the speed target: warm copper run without collisions, on the project's 2-core machine
+TARGET_WARM_S = 0.2  # the speed target: warm copper run without collisions, on the project's 2-core machine
 
 
 def _timed_run(scene):
-    """(build s, advance s, eddies drawn, samples) of one in-process run of ``scene`` to its end time."""
+    """(build s, advance s, eddies drawn, samples, own events) of one in-process run of ``scene`` to its end time."""
     sim, build, advance = timed_run(scene)
-    return build, advance, sim.counters["eddies"], len(sim.statistics().time)
+    return build, advance, sim.counters["eddies"], len(sim.statistics().time), sim.counters["own_events"]
 
 
 def section_copper(cfg: Config) -> SectionResult:
@@ -50,6 +50,8 @@ def section_copper(cfg: Config) -> SectionResult:
 
     variants = [  # (key, label, scene changes, numba threads)
         ("default", "as specified: 1 ms sampling", {}, threads),
+        ("paperdrag", "drag refreshed at eddy changes only (the paper's), 1 ms sampling",
+         {"drag_refresh": "eddies-and-collisions"}, threads),
         ("sample10", "sampling every 10 ms", {"sample_interval": 1e-2}, threads),
         ("sample100", "sampling every 100 ms (≈ events only)", {"sample_interval": 1e-1}, threads),
         ("noturb", "turbulence off, 1 ms sampling (≈ sampling only)", {"turbulence": False}, threads),
@@ -82,7 +84,8 @@ def section_copper(cfg: Config) -> SectionResult:
         a = np.array([r[1] for r in runs[key]])
         ratio = (b + a) / np.array([r[0] + r[1] for r in runs["default"]])
         warm[key] = {"label": label, "threads": nt, "build": stats(b), "advance": stats(a), "total": stats(a + b),
-                     "ratio": stats(ratio), "eddies": runs[key][0][2], "samples": runs[key][0][3]}
+                     "ratio": stats(ratio), "eddies": runs[key][0][2], "samples": runs[key][0][3],
+                    "own_events": runs[key][0][4]}
 
     # cold: fresh processes; with the on-disk cache (a user's second start), then with an empty cache (compile)
     log(f"  copper: {warm_cache_repeats} fresh process(es) with the on-disk numba cache")
@@ -162,6 +165,12 @@ def section_copper(cfg: Config) -> SectionResult:
         rows.append([w["label"], w["threads"], f"{w['eddies']:,}", f"{w['samples']:,}", fmt_t(w["build"]),
                      fmt_t(w["advance"]), fmt_t(w["ratio"])])
     md.append(table(["variant", "threads", "eddy events", "samples", "build s", "advance s", "ratio"], rows))
+    pd = warm["paperdrag"]
+    md.append(f"\nThe drag factor's error-bound refresh (the default: refreshed whenever it has drifted by "
+              f"{scene.params.drag_tolerance:g} from the one in use) costs ×{d['advance']['median'] / pd['advance']['median']:.2f} "
+              f"the advance time of the paper's refresh at eddy changes only ({d['own_events']:,} own events, eddy "
+              f"changes and refreshes, against {pd['own_events']:,}).")
+    data["error_bound_refresh_cost"] = d["advance"]["median"] / pd["advance"]["median"]
     md.append(f"\nEstimated from these: one statistics sample (all {n:,} particles) costs "
               f"{per_sample * 1e3:.3g} ms ({per_sample / n * 1e9:.3g} ns per particle), one eddy event "
               f"{per_event * 1e9:.3g} ns (wall, {threads} thread(s)); sampling is {100 * sampling_share:.0f} % of the "
