@@ -17,6 +17,7 @@ import json
 import math
 import os
 import subprocess
+import threading
 import sys
 import textwrap
 from pathlib import Path
@@ -32,6 +33,7 @@ from brute_force import BruteForce, min_pair_distance_ratio  # noqa: E402
 
 OVERLAP_TOLERANCE = 1e-9
 M = 0.0254
+COMPILE_LIMIT = 600   # s: a cold compile of the collision kernels on a busy machine
 DECAY = dict(decay_lateral=600.0, decay_streamwise=600.0, decay_origin=0.0, decay_exponent=1.2)
 RHO_F, NU = 1.205, 14.93e-6
 MU = RHO_F * NU
@@ -46,6 +48,10 @@ _CHILD = textwrap.dedent("""
     job = json.load(open(sys.argv[2]))
     arrays = np.load(sys.argv[3])
     params = Params(**job["params"])
+    # the kernels first, on a copy of the first two particles far apart: compiled or loaded from numba's cache
+    x2 = arrays["x"][:2].copy(); x2[1] = x2[0] + 50 * max(arrays["d"][:2])
+    Simulation.from_arrays(params, x2, arrays["v"][:2], arrays["d"][:2], arrays["rho"][:2]).advance(1e-9)
+    print("KERNELS-READY", flush=True)
     sim = Simulation.from_arrays(params, arrays["x"], arrays["v"], arrays["d"], arrays["rho"], seed=job["seed"])
     t0 = time.perf_counter()
     for t in job["steps"]:
@@ -93,8 +99,8 @@ def run_isolated(tmp_path, params, x, v, d, rho, steps, timeout, seed=0):
     """Run the engine in a fresh process: Simulation.from_arrays(...), advance to each time in ``steps``.
 
     Fails the test (with the last time reached and the counters there) if it does not finish within ``timeout`` s
-    of wall clock (engine compile excluded: the kernels are cached by the time these tests run; the first call also
-    pays the cache load).
+    of wall clock, counted from the moment its kernels are ready (a tiny run of the same Params first compiles them,
+    or loads them from numba's cache, within COMPILE_LIMIT s).
     """
     fields = {k: getattr(params, k) for k in params.__dataclass_fields__}
     fields["stations"] = list(fields["stations"])
@@ -107,19 +113,41 @@ def run_isolated(tmp_path, params, x, v, d, rho, steps, timeout, seed=0):
     root = str(Path(engine.__file__).resolve().parents[1])
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     cmd = [sys.executable, "-c", _CHILD, root, str(job), str(arrays), str(out)]
+    err_path = tmp_path / "stderr.txt"
+    err_file = open(err_path, "w")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err_file, text=True, env=env, cwd=root)
+    lines, ready = [], threading.Event()
+
+    def read():
+        for line in proc.stdout:
+            if line.startswith("KERNELS-READY"):
+                ready.set()
+            lines.append(line)
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    # the time limit counts from the moment the kernels are ready: a cold compile on a busy machine is not a hang
+    # (it gets COMPILE_LIMIT s of its own)
+    if not ready.wait(COMPILE_LIMIT) and proc.poll() is None:
+        proc.kill()
+        pytest.fail(f"the engine's kernels were not ready within {COMPILE_LIMIT} s", pytrace=False)
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=root)
-    except subprocess.TimeoutExpired as exc:
-        text = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        lines = [json.loads(s) for s in text.splitlines() if s.startswith("{")]
-        last = lines[-1] if lines else None
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        reader.join(5)
+        done = [json.loads(s) for s in lines if s.startswith("{")]
+        last = done[-1] if done else None
         pytest.fail(f"engine run did not finish within {timeout} s (endless collisions or a hang): "
                     + (f"last time reached {last['t']!r} s after {last['wall']:.1f} s, counters {last['counters']}; "
                        if last else f"advance({steps[0]!r}) never returned; ")
                     + f"asked for {list(steps)[:3]}...{steps[-1]!r}", pytrace=False)
+    reader.join(10)
+    err_file.close()
+    err = err_path.read_text()
     if proc.returncode != 0:
-        pytest.fail(f"engine run failed (exit {proc.returncode}): {proc.stderr[-3000:]}", pytrace=False)
-    progress = [json.loads(s) for s in proc.stdout.splitlines() if s.startswith("{")]
+        pytest.fail(f"engine run failed (exit {proc.returncode}): {err[-3000:]}", pytrace=False)
+    progress = [json.loads(s) for s in lines if s.startswith("{")]
     return Run(np.load(out), progress, np.asarray(d, float), params)
 
 
