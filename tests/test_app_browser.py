@@ -27,7 +27,7 @@ APP_FILE = Path(__file__).resolve().parents[1] / "apps" / "puff.py"
 pytestmark = pytest.mark.skipif(chromium_executable() is None, reason="Chromium is not installed "
                                 "(.ci/run installs Debian's chromium)")
 
-SMALL = "scene=classroom-puff&particles=600&speed=100"
+SMALL = "scene=classroom-puff&particles=600&speed=20"   # 42 s for the whole puff: Pause comes well before its end
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +157,7 @@ def wait_for_sessions(particles, n=1, timeout=20):
 def test_three_tabs_are_independent_and_closing_one_stops_its_work(server, browser, tmp_path):
     pages = []
     for n in (301, 302, 303):
-        pages.append(open_page(browser, f"{server}?scene=classroom-puff&particles={n}&speed=100"))
+        pages.append(open_page(browser, f"{server}?scene=classroom-puff&particles={n}&speed=20"))
     apps = [wait_for_sessions(n)[0] for n in (301, 302, 303)]
     assert len({id(a.worker) for a in apps}) == 3
     assert [a.worker.puffs.sims[0].n_particles for a in apps] == [301, 302, 303]
@@ -175,7 +175,7 @@ def test_three_tabs_are_independent_and_closing_one_stops_its_work(server, brows
 
     worker = apps[0].worker
     p1.close()
-    wait_for(lambda: not worker.alive, 30, "the closed tab's worker to stop")
+    wait_for(lambda: not worker.alive, 60, "the closed tab's worker to stop")   # at once; 60 s: a starved event loop
     assert apps[1].worker.alive and apps[2].worker.alive
     p3.get_by_role("button", name="Play").click()
     probe3.wait_readout(lambda r: r["status"] == "running" and r["t"] > 0.005, timeout=60)
