@@ -4,6 +4,10 @@ A particle meets a new eddy at the end of the previous one: the fluctuation u' i
 Gaussians with the local variances, and kept for the interaction time min(T_I, t_cross), with
 T_I = C k/eps, L_I = (2k/3)^(1/2) T_I and t_cross = -tau ln(1 - L_I / (tau |u - u_p|)) when L_I < tau |u - u_p|
 (otherwise no crossing limit). There is no memory between successive eddies. Eddy changes are events at exact times.
+
+With Params.eddy_model = "coherent" the eddy is instead the cell of a random partition that holds the particle
+(engine/partition.py); its end is the particle's exit from the cell, found with every change of its path
+(engine/events.py: next_refresh).
 """
 
 import math
@@ -11,9 +15,10 @@ import math
 import numba as nb
 
 from .flow import turbulence_from
-from .layout import (EDDIES, P_CROSSING, P_DRAG_MODE, P_FLOW, P_NU, P_ORIGIN_Y, P_STATIONARY, P_TURBULENCE, T_EDDY,
-                     TAU, UF, V0, X0)
+from .layout import (EDDIES, P_CROSSING, P_DRAG_MODE, P_EDDY_MODEL, P_FLOW, P_NU, P_ORIGIN_Y, P_STATIONARY,
+                     P_TURBULENCE, T_EDDY, TAU, UF, V0, X0)
 from .motion import set_drag
+from .partition import coherent_eddy
 from .rng import eddy_normals, eddy_phase
 
 
@@ -31,6 +36,14 @@ def new_eddy(F, I, key, i, t, P, first):
         F[i, UF] = 0.0
         F[i, UF + 1] = mean_flow
         F[i, UF + 2] = 0.0
+        set_drag(F, i, drag_mode, P[P_NU])
+        F[i, T_EDDY] = math.inf
+        return True
+    if P[P_EDDY_MODEL] != 0.0:
+        # the cell beyond the boundary crossed now; its end is found with the drag set (next_refresh)
+        if not coherent_eddy(F, I, i, t, P, first):
+            return False
+        I[i, EDDIES] += 1
         set_drag(F, i, drag_mode, P[P_NU])
         F[i, T_EDDY] = math.inf
         return True

@@ -10,8 +10,10 @@ import numba as nb
 import numpy as np
 
 from .eddies import new_eddy
-from .layout import P_BALLISTIC, P_DRAG_MODE, P_DRAG_TOL, P_NU, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH
+from .layout import (P_BALLISTIC, P_DRAG_MODE, P_DRAG_TOL, P_EDDY_MODEL, P_NU, P_REFRESH, P_TURBULENCE, STAMP, T0,
+                     T_EDDY, T_REFRESH)
 from .motion import move_to, refresh_time, set_drag
+from .partition import cell_exit
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -32,7 +34,12 @@ def own_event(F, I, key, i, t, P):
 
 @nb.njit(cache=True, _nrt=False)
 def next_refresh(F, i, t, P):
-    """The time of particle i's next drag refresh after its drag was set at t (see engine.motion.refresh_time)."""
+    """The time of particle i's next drag refresh after its path was set at t (its drag set; see
+    engine.motion.refresh_time). Every change of a path comes through here (an eddy change, a refresh, a collision in
+    engine/collisions.py and engine/stepped.py), so with coherent eddies it also finds the path's exit from its cell
+    and sets F[i, T_EDDY] to it (engine/partition.py)."""
+    if P[P_EDDY_MODEL] != 0.0 and P[P_TURBULENCE] != 0.0:
+        cell_exit(F, i, t, P)
     return refresh_time(F, i, t, int(P[P_DRAG_MODE]), P[P_NU], P[P_DRAG_TOL], P[P_REFRESH])
 
 

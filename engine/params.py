@@ -16,6 +16,7 @@ EDDY_STARTS = ("stationary", "synchronised")
 CONTACT_SOLVERS = ("auto", "root-search")
 COLLISION_DETECTION = ("exact", "stepped")
 TURBULENCE_MODELS = ("decaying", "homogeneous")
+EDDY_MODELS = ("independent", "coherent")
 
 
 def parse_neighbour_rule(rule: str):
@@ -74,6 +75,12 @@ class Params:
             (the eddy changes of particles that are not crossing-limited then stay in step for the whole run, and
             every average over the puff shows steps at the eddy lifetime).
         homogeneous_variance_lateral, homogeneous_variance_streamwise: m²/s².  homogeneous_eddy_lifetime: s.
+        eddy_model: "independent" (default, the paper's: every particle draws its own eddies) or "coherent" (the
+            fluid velocity a particle sees is that of the eddy occupying its position: the cells of a random
+            space-filling partition moving with the mean flow, size L_I and lifetime T_I, one Gaussian velocity per
+            cell, so particles in the same cell see the same velocity; engine/partition.py). Coherent eddies need
+            eddy_crossing = True (leaving the cell is the crossing) and, with decaying turbulence, mean_flow > 0,
+            no vertical_period and eddy_start = "stationary".
     Collisions (paper eqs. 4-6)
         collisions: exact hard-sphere collisions on/off.  restitution: e, normal.  tangential_restitution: beta
             (+1 perfectly rough, -1 smooth, 0 sticking).  rotation: carry angular velocities (needed unless beta = -1).
@@ -136,6 +143,7 @@ class Params:
     homogeneous_variance_lateral: float = 0.01
     homogeneous_variance_streamwise: float = 0.01
     homogeneous_eddy_lifetime: float = 0.01
+    eddy_model: str = "independent"
     # --- collisions
     rotation: bool = True
     inelastic_threshold: float = 1e-7
@@ -199,6 +207,8 @@ class Params:
              "'reach', 'k<N>' (the N nearest) or 'r<x>' (within x sigma)")
         parse_neighbour_rule(self.collision_neighbours)
         need(self.turbulence_model in TURBULENCE_MODELS, "turbulence_model", f"one of {TURBULENCE_MODELS}")
+        need(isinstance(self.eddy_model, str) and self.eddy_model in EDDY_MODELS, "eddy_model",
+             f"one of {EDDY_MODELS}")
         for flag in ("turbulence", "collisions", "record_collisions", "eddy_crossing", "rotation"):
             need(isinstance(getattr(self, flag), bool), flag, "True or False")
         need(not (self.turbulence and self.drag == "none"), "turbulence",
@@ -208,6 +218,19 @@ class Params:
         need(not (self.turbulence and self.turbulence_model == "decaying" and self.mean_flow == 0.0), "mean_flow",
              "non-zero when turbulence is on with turbulence_model = 'decaying' (eps = -V dk/dy); "
              "use turbulence_model = 'homogeneous' for turbulence without a mean flow")
+        if self.eddy_model == "coherent" and self.turbulence:
+            need(self.eddy_crossing, "eddy_crossing",
+                 "True with eddy_model = 'coherent' (a particle that leaves its cell meets the next cell's eddy)")
+            if self.turbulence_model == "decaying":
+                # the generations are layers of the frozen decaying flow that the mean flow carries upwards
+                need(self.mean_flow > 0.0, "mean_flow", "> 0 with eddy_model = 'coherent' and decaying turbulence "
+                     "(the partition's generations are layers that the mean flow carries upwards)")
+                need(self.vertical_period is None, "vertical_period",
+                     "None with eddy_model = 'coherent' and decaying turbulence (the decaying flow is not periodic "
+                     "in y)")
+                need(self.eddy_start == "stationary", "eddy_start",
+                     "'stationary' with eddy_model = 'coherent' and decaying turbulence (the generations' phase is "
+                     "random; 'synchronised' is defined for homogeneous turbulence only)")
         finite("restitution", 0.0, 1.0)
         finite("tangential_restitution", -1.0, 1.0)
         for field in ("lateral_period", "vertical_period", "drag_refresh_interval"):

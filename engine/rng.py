@@ -65,3 +65,45 @@ def eddy_phase(key):
     """A uniform number in (0, 1) for the phase of a particle's first eddy (a stream of its own: the eddies' normals
     are untouched)."""
     return uniform(key ^ _PHASE, np.uint64(0))
+
+
+_PARTITION = np.uint64(0x2545F4914F6CDD1D)
+_OFFSET = np.int64(1 << 40)     # lattice indices are shifted by this before hashing (they may be negative)
+
+
+@nb.njit(cache=True)
+def partition_key(seed):
+    """The 64-bit key of the coherent eddies' partition of a run (engine/partition.py): a stream of its own, apart
+    from every particle's."""
+    return splitmix64(splitmix64(np.uint64(seed) ^ _PARTITION) + _GOLDEN)
+
+
+@nb.njit(cache=True)
+def partition_phase(key):
+    """The phase in [0, 1) of the partition's generations."""
+    return uniform(key, np.uint64(0))
+
+
+@nb.njit(cache=True)
+def generation_key(key, generation):
+    """The key of one generation of the partition."""
+    return splitmix64(key ^ splitmix64(np.uint64(np.int64(generation) + _OFFSET)))
+
+
+@nb.njit(cache=True)
+def generation_offsets(key, generation):
+    """Three uniforms in (0, 1): the random offsets of one generation's lattice (fractions of a cell)."""
+    gk = generation_key(key, generation)
+    return uniform(gk, np.uint64(0)), uniform(gk, np.uint64(1)), uniform(gk, np.uint64(2))
+
+
+@nb.njit(cache=True)
+def cell_normals(key, generation, ix, iy, iz):
+    """Three independent standard normals for the cell (ix, iy, iz) of one generation (indices already reduced
+    modulo the cells per period where the domain is periodic)."""
+    ck = splitmix64(generation_key(key, generation) ^ splitmix64(np.uint64(np.int64(ix) + _OFFSET)))
+    ck = splitmix64(ck ^ splitmix64(np.uint64(np.int64(iy) + _OFFSET) + _GOLDEN))
+    ck = splitmix64(ck ^ splitmix64(np.uint64(np.int64(iz) + _OFFSET) + _PARTITION))
+    z0, z1 = normal_pair(ck, np.int64(1))
+    z2, _ = normal_pair(ck, np.int64(2))
+    return z0, z1, z2

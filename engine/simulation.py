@@ -84,7 +84,8 @@ class Simulation:
         # the state's positions are relative to this point (the release centroid): near the release they are then of
         # order 1 mm, with round-off ~1e-19 m instead of the ~1e-16 m of coordinates of order 1 m
         self._origin = np.array(origin, float)
-        self._phys = physics_from(params, origin_y=self._origin[1])
+        self._phys = physics_from(params, origin_y=self._origin[1], seed=seed,
+                                  origin_xz=(self._origin[0], self._origin[2]))
         self._time = 0.0
         self._k_next = 0
         n = state.F.shape[0]

@@ -14,10 +14,11 @@ import numpy as np
 from .flow import flow_tuple
 from .layout import (DIAMETER, MASS, NF, NI, NP, P_BALLISTIC, P_BETA, P_CLOSED_FORM, P_CONTACT_DURATION, P_CROSSING,
                      P_DRAG_MODE, P_DRAG_TOL, P_FLOW, P_INELASTIC, P_NU, P_ORIGIN_Y, P_PERIODS, P_RECORD, P_REFRESH,
-                     P_RESTITUTION, P_ROTATION, P_STATIONARY, P_TURBULENCE, SETTLING, SPECIES, T_REFRESH, TAU_STOKES, V0,
+                     P_RESTITUTION, P_ROTATION, P_STATIONARY, P_TURBULENCE, P_EDDY_MODEL, P_PART_KEY, P_PHASE,
+                     P_ORIGIN_X, P_ORIGIN_Z, SETTLING, SPECIES, T_REFRESH, TAU_STOKES, V0,
                      X0, X_RELEASE)
 from .motion import DRAG_MODE, stokes_time
-from .rng import particle_key
+from .rng import partition_key, partition_phase, particle_key
 
 
 class State(NamedTuple):
@@ -26,8 +27,9 @@ class State(NamedTuple):
     key: np.ndarray   # (N,) uint64, random-stream keys
 
 
-def physics_from(params, origin_y: float = 0.0) -> np.ndarray:
-    """The constants P the kernels need, packed from Params."""
+def physics_from(params, origin_y: float = 0.0, seed: int = 0, origin_xz=(0.0, 0.0)) -> np.ndarray:
+    """The constants P the kernels need, packed from Params (``seed``: the run's, for the coherent eddies' partition;
+    origin_y and origin_xz: the absolute position of the engine's frame origin)."""
     P = np.zeros(NP)
     P[P_DRAG_MODE] = DRAG_MODE[params.drag]
     P[P_BALLISTIC] = params.drag == "none"
@@ -50,6 +52,13 @@ def physics_from(params, origin_y: float = 0.0) -> np.ndarray:
     P[P_DRAG_TOL] = params.drag_tolerance if params.drag_refresh == "error-bound" and params.drag == "schiller-naumann" \
         else 0.0
     P[P_STATIONARY] = params.eddy_start == "stationary"
+    P[P_EDDY_MODEL] = params.eddy_model == "coherent"
+    key = int(partition_key(np.uint64(seed)))
+    P[P_PART_KEY] = float(key >> 32)
+    P[P_PART_KEY + 1] = float(key & 0xFFFFFFFF)
+    P[P_PHASE] = float(partition_phase(np.uint64(key))) if params.eddy_start == "stationary" else 0.0
+    P[P_ORIGIN_X] = origin_xz[0]
+    P[P_ORIGIN_Z] = origin_xz[1]
     return P
 
 

@@ -49,7 +49,8 @@ import numpy as np
 from scipy.optimize import brentq
 
 from engine.flow import flow_tuple, turbulence_at
-from engine.rng import eddy_normals, eddy_phase, particle_key
+from engine.rng import (cell_normals, eddy_normals, eddy_phase, generation_offsets, particle_key, partition_key,
+                        partition_phase)
 
 SAMPLES = 24              # sample points per (sub-)window
 MAX_DEPTH = 40            # recursion depth of the sampling (each level divides the interval by SAMPLES)
@@ -110,11 +111,17 @@ class BruteForce:
         self.refresh_interval = float(p.drag_refresh_interval or math.inf)
         self.refreshes = 0
         self.n_eddy = np.zeros(n, np.int64)
+        self.exit_kind = [None] * n
         self.keys = [np.uint64(particle_key(np.uint64(seed), np.uint64(i))) for i in range(n)]
         self.collision_count = np.zeros(n, np.int64)
         self.log = []                     # (t, i, j)
         self.skipped = 0
         self.t = 0.0
+        self.coherent = p.eddy_model == "coherent" and self.turbulence
+        self.t_stop = None                # the horizon of the coherent eddies' exit search (set by run)
+        if self.coherent:
+            self.partition = Partition(p, seed)
+            self.cell = [None] * n        # (generation, unwrapped indices) of each particle's cell
         self.iu, self.ju = np.triu_indices(n, 1)
         self.sigma_pair = self.radius[self.iu] + self.radius[self.ju]
         for i in range(n):
@@ -142,6 +149,9 @@ class BruteForce:
             self.t_eddy[i] = math.inf
             self._schedule_refresh(i, t)
             return
+        if self.coherent:
+            self._enter_cell(i, t, first)
+            return
         var_lat, var_str, k, eps, t_i = turbulence_at(self.flow, self.x0[i, 1] + self.origin[1])
         if not (t_i > 0.0 and var_lat >= 0.0):
             raise BruteForceError(f"turbulence undefined at particle {i}")
@@ -159,6 +169,70 @@ class BruteForce:
             life *= float(eddy_phase(self.keys[i]))
         self.t_eddy[i] = t + life
         self._schedule_refresh(i, t)
+
+    def _enter_cell(self, i, t, first):
+        """Coherent eddies: particle i (based at t) takes the cell holding its centre now: found afresh from its
+        position (it is a radius beyond the boundary it crossed), the generation from the time at a generation's
+        end (the floor of t / T + phi is ambiguous exactly there)."""
+        x = self.x0[i] + self.origin
+        part = self.partition
+        if first or self.exit_kind[i] != "end":
+            g = part.generation(x[1], t)
+        else:
+            g = self.cell[i][0] + 1
+        idx = part.cell(g, x, t)
+        self.cell[i] = (g, idx)
+        self.uf[i] = part.velocity(g, idx)
+        self.n_eddy[i] += 1
+        self._set_drag(i)
+        self._schedule_refresh(i, t)
+
+    def _schedule_exit(self, i, t):
+        """Coherent eddies: the first time after t at which particle i's centre is one radius beyond a face of its
+        cell (the box moves with the mean flow), beyond one of its layer's heights, or the generation's end: every
+        boundary's signed distance sampled densely over the horizon, the first sign change refined with brentq."""
+        if self.t_stop is None:
+            self.t_eddy[i] = math.inf
+            return
+        g, idx = self.cell[i]
+        lo, hi, ys, ts = self.partition.bounds(g, idx)
+        lo = lo - self.origin
+        hi = hi - self.origin
+        ys = np.array(ys) - self.origin[1]
+        h = self.radius[i]
+        V = self.mean_flow
+        end = min(ts[1], self.t_stop + 1e-9)
+        if not end > t:
+            self.t_eddy[i], self.exit_kind[i] = ts[1], "end"
+            return
+
+        def dist(tt):
+            x, _ = self.at(np.full(tt.shape, i), tt)
+            shift = np.zeros(tt.shape + (3,))
+            shift[..., 1] = V * tt
+            cols = [x - (lo + shift) + h, (hi + shift) - x + h]
+            out = np.concatenate(cols, axis=-1)
+            lay = np.stack([x[..., 1] - ys[0] + h, ys[1] - x[..., 1] + h], axis=-1)
+            return np.concatenate([out, np.where(np.isfinite(lay), lay, np.inf)], axis=-1)
+
+        span = end - t
+        tt = t + np.unique(np.concatenate([np.linspace(0.0, span, 4001), span * np.geomspace(1e-12, 1.0, 400)]))
+        dd = dist(tt)
+        first = math.inf
+        for b in range(dd.shape[1]):
+            neg = np.nonzero(dd[:, b] <= 0.0)[0]
+            if not len(neg):
+                continue
+            k = int(neg[0])
+            if k == 0:
+                raise BruteForceError(f"particle {i} is outside its cell at t = {t!r}")
+            fb = lambda u, b=b: float(dist(np.array([u]))[0, b])
+            r = brentq(fb, tt[k - 1], tt[k], xtol=1e-18, rtol=1e-15, maxiter=500)
+            first = min(first, r)
+        if first < ts[1]:
+            self.t_eddy[i], self.exit_kind[i] = first, "boundary"
+        else:
+            self.t_eddy[i], self.exit_kind[i] = ts[1], "end"
 
     def _drift(self, i, s):
         """Relative drift f(slip after time s along i's trajectory) / f in use - 1 (s an array, i based)."""
@@ -183,6 +257,8 @@ class BruteForce:
                 root = brentq(g, s[k - 1], s[k], xtol=1e-15 * max(s[k], 1e-300), rtol=1e-15, maxiter=500)
                 t_next = min(t_next, t + root)
         self.t_refresh[i] = t_next
+        if self.coherent:
+            self._schedule_exit(i, t)
 
     def _refresh(self, i, t):
         """Particle i (based at t): its drag factor from its slip now."""
@@ -424,6 +500,10 @@ class BruteForce:
     def run(self, t_end, max_events=10 ** 7):
         """Advance to t_end (events at exactly t_end are left for later). Returns self."""
         T = self.t
+        if self.coherent:
+            self.t_stop = float(t_end)
+            for i in range(self.n):
+                self._schedule_exit(i, T)
         events = 0
         while True:
             te = float(min(self.t_eddy.min(), self.t_refresh.min()))
@@ -485,3 +565,98 @@ def min_pair_distance_ratio(positions, diameters, lateral_period=None, vertical_
 def energy(mass, inertia, v, omega):
     """Kinetic plus rotational energy (J)."""
     return 0.5 * float(np.sum(mass * np.sum(v * v, axis=1))) + 0.5 * float(np.sum(inertia * np.sum(omega ** 2, axis=1)))
+
+
+# ---------------------------------------------------------------------------- coherent eddies: the partition
+class Partition:
+    """The coherent eddies' partition (Params.eddy_model = "coherent"), written out again from its definition:
+
+    homogeneous turbulence: generation g = floor(t / T + phi) over times [(g - phi) T, (g + 1 - phi) T);
+    decaying turbulence: g = floor(ln(y/M - xi0) / ln(1 + C/n) + phi), the layer of heights
+        M (xi0 + (1 + C/n)^(g - phi)) .. M (xi0 + (1 + C/n)^(g + 1 - phi)), whose turbulence is that of its lower height;
+    cell side L = (2k/3)^(1/2) T_I of the generation, or W / max(1, round(W / L)) on an axis of period W;
+    cell index floor((x - u L) / L) per axis, y taken in the frame moving with the mean flow (y - V t), u the
+    generation's offsets; velocity (sqrt(var_lat) z0, V + sqrt(var_str) z1, sqrt(var_lat) z2), z the normals of the
+    cell (index modulo the cells per period).
+
+    Shared inputs (data, not algorithm): the random stream (engine.rng.partition_key / partition_phase /
+    generation_offsets / cell_normals) and the flow's variances and T_I (engine.flow.turbulence_at)."""
+
+    def __init__(self, params, seed):
+        self.p = params
+        self.flow = flow_tuple(params)
+        self.key = np.uint64(partition_key(np.uint64(seed)))
+        self.phase = float(partition_phase(self.key)) if params.eddy_start == "stationary" else 0.0
+        self.periods = [params.lateral_period or 0.0, params.vertical_period or 0.0, params.lateral_period or 0.0]
+        self.homogeneous = params.turbulence_model == "homogeneous"
+        self.q = 1.0 + params.eddy_time_constant / params.decay_exponent
+
+    def generation(self, y, t):
+        if self.homogeneous:
+            return int(math.floor(t / self.p.homogeneous_eddy_lifetime + self.phase))
+        s = y / self.p.grid_mesh - self.p.decay_origin
+        return int(math.floor(math.log(s) / math.log(self.q) + self.phase))
+
+    def scales(self, g):
+        """(var_lat, var_str, sides (3), cells per period (3; 0 open), (y_lo, y_hi), (t_lo, t_hi)) of generation g."""
+        if self.homogeneous:
+            T = self.p.homogeneous_eddy_lifetime
+            y_ref, ys, ts = 0.0, (-math.inf, math.inf), ((g - self.phase) * T, (g + 1 - self.phase) * T)
+        else:
+            M, xi0 = self.p.grid_mesh, self.p.decay_origin
+            ys = (M * (xi0 + self.q ** (g - self.phase)), M * (xi0 + self.q ** (g + 1 - self.phase)))
+            y_ref, ts = ys[0], (-math.inf, math.inf)
+        var_lat, var_str, k, eps, t_i = turbulence_at(self.flow, y_ref)
+        length = math.sqrt(2.0 * k / 3.0) * t_i
+        sides, counts = [], []
+        for W in self.periods:
+            m = max(1, int(round(W / length))) if W > 0 else 0
+            sides.append(W / m if m else length)
+            counts.append(m)
+        return var_lat, var_str, sides, counts, ys, ts
+
+    def cell(self, g, x, t):
+        """Unwrapped lattice indices of the cell of generation g holding the absolute point x (3,) at time t."""
+        _, _, sides, _, _, _ = self.scales(g)
+        u = generation_offsets(self.key, np.int64(g))
+        pos = [x[0], x[1] - self.p.mean_flow * t, x[2]]
+        return tuple(int(math.floor((pos[c] - u[c] * sides[c]) / sides[c])) for c in range(3))
+
+    def identity(self, g, idx):
+        _, _, _, counts, _, _ = self.scales(g)
+        return (g,) + tuple(i % m if m else i for i, m in zip(idx, counts))
+
+    def velocity(self, g, idx):
+        var_lat, var_str, _, counts, _, _ = self.scales(g)
+        ident = self.identity(g, idx)
+        z = cell_normals(self.key, np.int64(ident[0]), np.int64(ident[1]), np.int64(ident[2]), np.int64(ident[3]))
+        return np.array([math.sqrt(var_lat) * z[0], self.p.mean_flow + math.sqrt(var_str) * z[1],
+                         math.sqrt(var_lat) * z[2]])
+
+    def at(self, x, t):
+        """(identity, velocity) of the eddy at the absolute point x and time t."""
+        g = self.generation(x[1], t)
+        idx = self.cell(g, x, t)
+        return self.identity(g, idx), self.velocity(g, idx)
+
+    def bounds(self, g, idx):
+        """The cell's box: lower and upper corners (absolute, y at t = 0: add V t) and the layer's heights / times."""
+        _, _, sides, _, ys, ts = self.scales(g)
+        u = generation_offsets(self.key, np.int64(g))
+        lo = np.array([(u[c] + idx[c]) * sides[c] for c in range(3)])
+        return lo, lo + np.array(sides), ys, ts
+
+    def share_probability(self, r, g=None):
+        """The closed form: probability that two points at separation r (3,) at the same time (same generation) lie
+        in the same cell, prod_i max(0, 1 - |r_i| / l_i) (minimum image on a periodic axis; 1 on an axis with one
+        cell per period)."""
+        _, _, sides, counts, _, _ = self.scales(0 if g is None else g)
+        p = 1.0
+        for c in range(3):
+            d = r[c]
+            if counts[c]:
+                if counts[c] == 1:
+                    continue
+                d -= self.periods[c] * round(d / self.periods[c])
+            p *= max(0.0, 1.0 - abs(d) / sides[c])
+        return p
