@@ -20,7 +20,7 @@ Units: SI. Columns of F:
     X_RELEASE ..  m, release position (the origin of the displacement statistics)
     coherent eddies only (engine/partition.py; unused with independent eddies):
     CELL_LO ..    m, the current cell's lower corner (engine frame; its y at time t is CELL_LO+1 + V t)
-    CELL_HI ..    m, its upper corner (likewise)
+    CELL_HI ..    m, its upper corner (likewise; both +-inf along an axis with one cell per period)
     GEN_LO, GEN_HI  m, the heights (engine frame, fixed) between which the cell's generation holds (+-inf: all)
     GEN_END       s, the time at which the cell's generation ends (inf: never, the heights above bound it)
     EXIT          which boundary T_EDDY is the crossing of: 0..5 the cell's faces (2 axis + side), 6 / 7 the

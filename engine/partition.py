@@ -185,6 +185,16 @@ def enter_cell(F, I, i, P, g, ix, iy, iz, entry):
     F[i, CELL_HI + 1] = (uy + float(iy) + 1.0) * ly - oy
     F[i, CELL_LO + 2] = (uz + float(iz)) * lz - oz
     F[i, CELL_HI + 2] = (uz + float(iz) + 1.0) * lz - oz
+    # an axis with one cell per period has no faces: beyond them lies the same cell
+    if mx == 1:
+        F[i, CELL_LO] = -math.inf
+        F[i, CELL_HI] = math.inf
+    if my == 1:
+        F[i, CELL_LO + 1] = -math.inf
+        F[i, CELL_HI + 1] = math.inf
+    if mz == 1:
+        F[i, CELL_LO + 2] = -math.inf
+        F[i, CELL_HI + 2] = math.inf
     F[i, GEN_LO] = y_lo - oy
     F[i, GEN_HI] = y_hi - oy
     F[i, GEN_END] = t_hi
@@ -370,6 +380,8 @@ def cell_exit(F, i, t, P):
         a = F[i, A + c]
         gam = tau * (F[i, V0 + c] - a)
         w = V if c == 1 else 0.0
+        if not F[i, CELL_HI + c] < math.inf:
+            continue          # one cell per period along this axis
         lo = F[i, CELL_LO + c] + w * t
         hi = F[i, CELL_HI + c] + w * t
         s = first_crossing(x0 - lo + h, a - w, gam, tau, entry == 2 * c)

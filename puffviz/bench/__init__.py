@@ -32,6 +32,7 @@ from .copper import section_copper
 from .drag_refresh import section_drag_refresh
 from .framework import BenchError, Config, SectionResult, write_report
 from .movie import section_movie
+from .eddies import section_coherent, section_eddies
 from .neighbours import section_neighbours
 from .scaling import section_scaling
 from .soak import section_soak
@@ -46,6 +47,9 @@ SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
     "neighbours": ("neighbour search: the engine's cell grid against cKDTree and freud", section_neighbours),
     "scaling": ("time per simulated second from 10^3 to 10^6 particles", section_scaling),
     "totals": ("what sets the copper collision total: volume fraction, turbulence, seed", section_totals),
+    "eddies": ("copper with collisions: independent against coherent eddies, wall time and events", section_eddies),
+    "coherent": ("the four particles with independent and coherent eddies: totals, <X²>, <u_p²>, R11, Fig. 2",
+                 section_coherent),
     "sweep": ("the same sweep on 1 and 2 local Dask workers: speed-up, overhead per run", section_sweep),
     "app": ("the app in Chromium: view updates per second, first frame, control latency, plot lag", section_app),
     "soak": ("the app for 30 minutes in three tabs: memory, errors, workers stopping, clean SIGTERM", section_soak),

@@ -196,6 +196,7 @@ class BruteForce:
             return
         g, idx = self.cell[i]
         lo, hi, ys, ts = self.partition.bounds(g, idx)
+        counts = self.partition.scales(g)[3]
         lo = lo - self.origin
         hi = hi - self.origin
         ys = np.array(ys) - self.origin[1]
@@ -212,6 +213,11 @@ class BruteForce:
             shift[..., 1] = V * tt
             cols = [x - (lo + shift) + h, (hi + shift) - x + h]
             out = np.concatenate(cols, axis=-1)
+            # an axis with one cell per period: beyond its faces lies the same cell (no eddy change)
+            for c in range(3):
+                if counts[c] == 1:
+                    out[..., c] = np.inf
+                    out[..., 3 + c] = np.inf
             lay = np.stack([x[..., 1] - ys[0] + h, ys[1] - x[..., 1] + h], axis=-1)
             return np.concatenate([out, np.where(np.isfinite(lay), lay, np.inf)], axis=-1)
 

@@ -236,7 +236,7 @@ def case_decaying():
     n = len(x)
     v = rng.normal(0, 0.01, (n, 3)) + [0, 6.55 - 0.07, 0]
     p = coherent(collisions=True, record_collisions=True, eddy_time_constant=0.01)
-    return p, x, v, np.full(n, 46.5e-6), np.full(n, 260.0), 4e-4
+    return p, x, v, np.full(n, 46.5e-6), np.full(n, 260.0), 3e-4
 
 
 @pytest.mark.parametrize("case", [case_homogeneous, case_decaying], ids=["homogeneous", "decaying"])
