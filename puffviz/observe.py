@@ -33,14 +33,45 @@ from .progress import advance_to, bar
 LABEL_WITHOUT = "without collisions"
 LABEL_WITH = "with collisions"
 
+# what compare can put side by side: the scene without collisions, with collisions and independent eddies (the
+# paper's), with collisions and coherent eddies (engine.Params.eddy_model)
+COMPARE_SETS = ("no-collisions", "independent", "coherent")
+DEFAULT_COMPARE = ("no-collisions", "independent")
+_SET_CHANGES = {"no-collisions": dict(collisions=False), "independent": dict(collisions=True, eddy_model="independent"),
+                "coherent": dict(collisions=True, eddy_model="coherent")}
 
-def puff_scenes(scene, collisions: bool | None = None, compare: bool = False) -> tuple:
-    """(scenes, labels): the scene without and with collisions (``compare``), else once with ``collisions``
-    (None: as the scene says). Same seed throughout, so compare shows the effect of collisions alone."""
-    if compare:
+
+def compare_pair(value) -> tuple | None:
+    """The two sets of a compare value: False / None: no compare; True: the default pair (no-collisions,
+    independent); "a,b" or (a, b): two different names of COMPARE_SETS, left then right. ValueError otherwise."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return DEFAULT_COMPARE
+    items = [v.strip() for v in value.split(",")] if isinstance(value, str) else list(value) \
+        if isinstance(value, (tuple, list)) else None
+    if items is None or len(items) != 2 or not all(isinstance(v, str) and v in COMPARE_SETS for v in items) \
+            or items[0] == items[1]:
+        raise ValueError(f"compare = {value!r}: must be two different sets of {', '.join(COMPARE_SETS)} "
+                         f"(e.g. 'no-collisions,coherent')")
+    return tuple(items)
+
+
+def compare_labels(pair) -> list:
+    """The viewport labels of a compare pair ("with collisions" alone when no coherent set is beside it)."""
+    return [LABEL_WITHOUT if name == "no-collisions" else
+            (LABEL_WITH if "coherent" not in pair else f"{LABEL_WITH}, {name} eddies") for name in pair]
+
+
+def puff_scenes(scene, collisions: bool | None = None, compare=False) -> tuple:
+    """(scenes, labels): the two sets of ``compare`` side by side (True: without and with collisions; a pair of
+    COMPARE_SETS, see :func:`compare_pair`), else the scene once with ``collisions`` (None: as the scene says).
+    Same seed throughout, so compare shows the effect of what differs alone."""
+    pair = compare_pair(compare)
+    if pair is not None:
         if collisions is not None:
             raise ValueError("compare shows both without and with collisions; leave out collisions")
-        return [scene.with_changes(collisions=False), scene.with_changes(collisions=True)], [LABEL_WITHOUT, LABEL_WITH]
+        return [scene.with_changes(**_SET_CHANGES[name]) for name in pair], compare_labels(pair)
     on = scene.params.collisions if collisions is None else bool(collisions)
     return [scene.with_changes(collisions=on)], [LABEL_WITH if on else LABEL_WITHOUT]
 
@@ -88,9 +119,10 @@ class Puffs:
     ``advance_s`` (the engine's ``advance``) and ``snapshot_s``.
     """
 
-    def __init__(self, scene, collisions: bool | None = None, compare: bool = False):
+    def __init__(self, scene, collisions: bool | None = None, compare=False):
         self.scene = scene
-        self.compare = bool(compare)
+        self.pair = compare_pair(compare)
+        self.compare = self.pair is not None
         self.scenes, self.labels = puff_scenes(scene, collisions, compare)
         t0 = time.perf_counter()
         self.sims = [s.build() for s in self.scenes]
@@ -162,9 +194,11 @@ class AheadPuffs:
     ``snapshot_s`` are the child's, known once the last time was observed; :meth:`close` ends the child.
     """
 
-    def __init__(self, scene, times, collisions: bool | None = None, compare: bool = False):
+    def __init__(self, scene, times, collisions: bool | None = None, compare=False):
         self.scene = scene
-        self.compare = bool(compare)
+        self.pair = compare_pair(compare)
+        self.compare = self.pair is not None
+        compare = self.pair or False
         self.times = [float(t) for t in times]
         self.scenes, self.labels = puff_scenes(scene, collisions, compare)
         self.build_s = self.advance_s = self.snapshot_s = 0.0

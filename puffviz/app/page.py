@@ -40,7 +40,8 @@ from ..units import MS
 from .orbit import DRAG_DEGREES_PER_PIXEL, WHEEL_ZOOM_PER_UNIT, OrbitImage
 from .plots import Plots
 from .plots import GasPlots
-from .worker import (DEFAULT_SCENE, MAX_SPEED, RATE_WINDOW, VIEW_SIZE, Frame, PuffWorker, RunConfig, ViewConfig)
+from .worker import (COMPARE_CHOICES, DEFAULT_SCENE, MAX_SPEED, RATE_WINDOW, VIEW_SIZE, Frame, PuffWorker, RunConfig,
+                     ViewConfig)
 
 PULL_PERIOD_MS = 10            # the page takes the latest frame this often (three times the frame rate)
 PLOT_PERIOD = 0.25             # s: the plots follow the picture at most this often while running (and at every
@@ -88,7 +89,10 @@ class PuffApp(pn.viewable.Viewer):
     scene = param.Selector(default=DEFAULT_SCENE, objects=_scene_titles(), doc="scene preset (the shipped scenes)")
     particles = param.Integer(default=12800, bounds=(1, MAX_PARTICLES), doc="particles per puff")
     collisions = param.Boolean(default=True, doc="exact hard-sphere collisions")
-    compare = param.Boolean(default=False, doc="run without and with collisions side by side (same seed)")
+    compare = param.Boolean(default=False, doc="run two sets side by side (same seed): compare_sets")
+    compare_sets = param.Selector(default=COMPARE_CHOICES[0], objects=list(COMPARE_CHOICES),
+                                  doc="what compare puts side by side (left, right): without collisions, with "
+                                      "collisions and independent eddies, with collisions and coherent eddies")
     restitution = param.Number(default=1.0, bounds=(0.0, 1.0), step=0.01,
                                doc="e, normal restitution (1: elastic, 0: perfectly inelastic)")
     tangential_restitution = param.Number(default=1.0, bounds=(-1.0, 1.0), step=0.05,
@@ -104,7 +108,8 @@ class PuffApp(pn.viewable.Viewer):
     follow = param.Boolean(default=True, doc="camera follows the puff")
     playing = param.Boolean(default=False, doc="run (True) or pause (False)")
 
-    _physics = ("scene", "particles", "collisions", "compare", "restitution", "tangential_restitution", "seed")
+    _physics = ("scene", "particles", "collisions", "compare", "compare_sets", "restitution", "tangential_restitution",
+                "seed")
     _view = ("color_by", "azimuth", "elevation", "zoom", "follow")
 
     def __init__(self, **params):
@@ -140,7 +145,8 @@ class PuffApp(pn.viewable.Viewer):
     # -------------------------------------------------------------- values
     def run_config(self) -> RunConfig:
         return RunConfig(scene=self.scene, particles=int(self.particles), collisions=bool(self.collisions),
-                         compare=bool(self.compare), restitution=float(self.restitution),
+                         compare=bool(self.compare), compare_sets=str(self.compare_sets),
+                         restitution=float(self.restitution),
                          tangential_restitution=float(self.tangential_restitution), seed=int(self.seed))
 
     def view_config(self) -> ViewConfig:
@@ -227,8 +233,9 @@ class PuffApp(pn.viewable.Viewer):
             "particles": W.IntInput.from_param(self.param.particles, label="Particles per puff", step=100,
                                                sizing_mode="stretch_width"),
             "collisions": W.Checkbox.from_param(self.param.collisions, label="Collisions (hard spheres)"),
-            "compare": W.Checkbox.from_param(self.param.compare,
-                                             label="Compare: without | with collisions (same seed)"),
+            "compare": W.Checkbox.from_param(self.param.compare, label="Compare side by side (same seed)"),
+            "compare_sets": W.Select.from_param(self.param.compare_sets, label="Compare: left | right",
+                                                sizing_mode="stretch_width"),
             "restitution": W.FloatSlider.from_param(self.param.restitution, label="e, normal restitution",
                                                     sizing_mode="stretch_width"),
             "tangential_restitution": W.FloatSlider.from_param(self.param.tangential_restitution,
@@ -272,7 +279,7 @@ class PuffApp(pn.viewable.Viewer):
             pn.Row(self._play_widget, self._step_widget, self._reset_widget, sizing_mode="stretch_width"),
             w["speed"],
             pn.pane.Markdown("#### Physics (a change restarts the run)", margin=(0, 5)),
-            w["scene"], w["particles"], w["collisions"], w["compare"], w["restitution"],
+            w["scene"], w["particles"], w["collisions"], w["compare"], w["compare_sets"], w["restitution"],
             w["tangential_restitution"], w["seed"],
             pn.pane.Markdown("#### View", margin=(0, 5)),
             w["color_by"], w["azimuth"], w["elevation"], w["zoom"], w["follow"],

@@ -27,8 +27,8 @@ from . import warmup, worker
 from .page import PuffApp
 
 URL_PARAMETERS = {"scene": "scene", "particles": "particles", "collisions": "collisions", "compare": "compare",
-                  "restitution": "e", "tangential_restitution": "beta", "seed": "seed", "speed": "speed",
-                  "color_by": "color_by", "playing": "play"}
+                  "compare_sets": "compare_sets", "restitution": "e", "tangential_restitution": "beta", "seed": "seed",
+                  "speed": "speed", "color_by": "color_by", "playing": "play"}
 ROUTE = "puff"
 TITLE = "puffviz"
 # a closed tab is noticed within about a second, which stops that tab's worker (Bokeh's defaults take up to ~30 s,

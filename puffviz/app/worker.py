@@ -52,6 +52,8 @@ MAX_SPEED = 1000.0             # ms/s: the speed control's top, which means "as 
 VIEW_SIZE = (1024, 576)        # pixels of the 3-D picture (16:9; the page scales it to the width it has)
 JPEG_QUALITY = 80
 DEFAULT_SCENE = "copper"
+# the pairs compare offers (left, right): any two of puffviz.observe.COMPARE_SETS, the paper's pair first
+COMPARE_CHOICES = ("no-collisions,independent", "no-collisions,coherent", "independent,coherent")
 RATE_WINDOW = 2.0              # s of wall time over which frame, event and simulation rates are measured
 ENGINE_THREADS = 1             # engine threads per session (numba's count for the worker thread)
 LARGE_PUFF = 40_000            # particles per puff above which they are drawn as flat points (cheaper than spheres)
@@ -134,6 +136,7 @@ class RunConfig:
     particles: int = 12800
     collisions: bool = True
     compare: bool = False
+    compare_sets: str = "no-collisions,independent"   # left, right (puffviz.observe.COMPARE_SETS)
     restitution: float = 1.0              # e
     tangential_restitution: float = 1.0   # β
     seed: int = 0
@@ -147,6 +150,11 @@ class RunConfig:
     def jobs(self) -> list:
         """The background compile jobs (:mod:`.warmup`) this run needs."""
         return sorted({warmup.job_for(on) for on in ([False, True] if self.compare else [self.collisions])})
+
+    @property
+    def compare_value(self):
+        """What puffviz.observe takes as ``compare``: the pair of sets, or False."""
+        return self.compare_sets if self.compare else False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -470,7 +478,7 @@ class PuffWorker:
         try:
             scene = run.build_scene()
             collisions = None if run.compare else bool(run.collisions)
-            _, labels = puff_scenes(scene, collisions, run.compare)
+            _, labels = puff_scenes(scene, collisions, run.compare_value)
         except SceneError as err:
             self._fail("these settings cannot run", err)
             return
@@ -500,7 +508,7 @@ class PuffWorker:
             if self._stop.is_set():
                 return
         try:
-            puffs = Puffs(scene, collisions=collisions, compare=run.compare)
+            puffs = Puffs(scene, collisions=collisions, compare=run.compare_value)
         except SceneError as err:
             self._fail("these settings cannot run", err)
             return

@@ -22,8 +22,10 @@ def register(sub) -> None:
     group.add_argument("--collisions", dest="collisions", action="store_true", default=None,
                        help="with hard-sphere collisions (default: as the scene file says)")
     group.add_argument("--no-collisions", dest="collisions", action="store_false", help="without collisions")
-    group.add_argument("--compare", action="store_true",
-                       help="two viewports side by side: without (left) and with (right) collisions, same seed")
+    group.add_argument("--compare", nargs="?", const="no-collisions,independent", default=None, metavar="A,B",
+                       help="two viewports side by side, same seed: A (left) and B (right), two of no-collisions, "
+                            "independent (collisions, independent eddies), coherent (collisions, coherent eddies); "
+                            "--compare alone: no-collisions,independent")
     p.add_argument("--fps", type=any_int, default=DEFAULT_FPS, metavar="N",
                    help=f"frames per second of the movie (default {DEFAULT_FPS})")
     p.add_argument("--frames", type=any_int, default=None, metavar="N",
@@ -46,7 +48,7 @@ def register(sub) -> None:
 def cmd_movie(args) -> int:
     from ..render.frames import RenderError
     from ..render.movie import render_movie
-    compare = bool(args.compare)
+    compare = args.compare if args.compare is not None else False
     try:
         result = render_movie(args.scene, args.out, collisions=None if compare else args.collisions,
                               compare=compare, fps=args.fps, size=args.size, frames=args.frames,

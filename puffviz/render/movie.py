@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..files import OutputError, atomic_path, writable_folder
-from ..observe import AheadPuffs, Puffs, Writer, observe
+from ..observe import COMPARE_SETS, AheadPuffs, Puffs, Writer, compare_pair, observe
 from ..progress import format_duration
 from .frames import MAX_FRAMES, RenderError, check_int, check_size, frame_times, parse_size, prepare_scene
 from .view import COLOR_BY
@@ -179,7 +179,7 @@ class FrameWriter(Writer):
 
 
 # ---------------------------------------------------------------------- the movie
-def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = False, fps: int = DEFAULT_FPS,
+def render_movie(scene, out, *, collisions: bool | None = None, compare=False, fps: int = DEFAULT_FPS,
                  size=(1280, 720), frames: int | None = None, until_y_over_m: float | None = None,
                  particles: int | None = None, seed: int | None = None, color_by: str = "collisions",
                  progress: bool = True, stream=None, view_options: dict | None = None,
@@ -187,7 +187,10 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
     """Render a movie of ``scene`` (a name, a path to a .toml, or a :class:`puffviz.scenes.Scene`) to ``out``.
 
     ``out`` ends in .mp4 (H.264; ``size`` (width, height) in multiples of 16) or .gif. ``collisions`` None follows
-    the scene file; ``compare=True`` shows the scene without and with collisions side by side (same seed).
+    the scene file; ``compare=True`` shows the scene without and with collisions side by side (same seed), and
+    a pair of :data:`puffviz.observe.COMPARE_SETS` ("no-collisions", "independent", "coherent": with collisions and
+    independent or coherent eddies), e.g. ``compare=("no-collisions", "coherent")`` or "independent,coherent",
+    any two of them, left then right.
     ``frames`` (default ``fps`` x 10 s) are taken at equal steps of simulated time from t = 0 to the time the puff's
     mean height reaches ``until_y_over_m`` (default: the scene's), or over the scene's fixed duration.
     ``color_by``: "collisions", "speed" or "species". ``view_options`` go to :class:`puffviz.render.view.PuffView`
@@ -209,7 +212,13 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
     options = dict(view_options or {})
     if "max_collisions" in options:
         options["max_collisions"] = check_int("max_collisions", options["max_collisions"], 1, 1000)
-    if compare and collisions is not None:
+    try:
+        pair = compare_pair(compare)
+    except ValueError:
+        raise RenderError("compare", f"must be True or two different sets of {', '.join(COMPARE_SETS)}, e.g. "
+                          f"'no-collisions,coherent' (got {compare!r})") from None
+    compare = pair or False
+    if pair is not None and collisions is not None:
         raise RenderError("compare", "shows both without and with collisions; leave out collisions")
     scene, end = prepare_scene(scene, particles, seed, until_y_over_m)
     from .view import PuffView
@@ -222,12 +231,12 @@ def render_movie(scene, out, *, collisions: bool | None = None, compare: bool = 
         else:
             puffs = Puffs(scene, collisions=collisions, compare=compare)
         try:
-            view = PuffView(scene, size=size, compare=compare, labels=puffs.labels, color_by=color_by,
+            view = PuffView(scene, size=size, compare=pair is not None, labels=puffs.labels, color_by=color_by,
                             n_particles=scene.release.count, **options)
             try:
                 writer = FrameWriter(view, open_encoder(tmp, fps, suffix))
                 observe(puffs, times, [writer], count=True, stream=stream, progress=progress,
-                        label=f"{out.name} ({scene.name}{', compare' if compare else ''})")
+                        label=f"{out.name} ({scene.name}{', compare ' + ' | '.join(pair) if pair else ''})")
             finally:
                 view.close()
         finally:
