@@ -27,8 +27,10 @@ generation's end time (homogeneous). It has left a face when its centre is one r
 left the cell). Without that margin a face where both cells' velocities point at it would hold a light particle
 for ever: it crosses, turns back in the other cell, crosses again, ever closer (infinitely many exits in a finite
 time, as a hollow-glass puff showed at once); with it each exit takes a path of at least one diameter. The price:
-a particle within a radius of a face may still see the cell it came from. Between events the trajectory is the exact relaxation x(s) = x0 + a s +
-(v0 - a) tau (1 - e^(-s/tau)) of engine/motion.py, and the distance to a boundary moving at w is
+a particle within a radius of a face may still see the cell it came from.
+
+Between events the trajectory is the exact relaxation x(s) = x0 + a s + (v0 - a) tau (1 - e^(-s/tau)) of
+engine/motion.py, and the distance to a boundary moving at w is
 g(s) = alpha + beta s + gamma (1 - e^(-s/tau)): g' = beta + (gamma/tau) e^(-s/tau) is monotone, so g has at most one
 extremum and at most two roots. The first root is bracketed from that shape (a linear or closed-form bound on each
 monotone piece) and refined by safeguarded Newton steps (:func:`first_crossing`); the time returned is the first at

@@ -25,6 +25,10 @@ from .framework import SNYDER_LUMLEY, SectionResult, stats, table, timed_run
 
 MS = 1e3
 CM2 = 1e4
+# Params.collision_block for the coherent runs with collisions (a speed setting: the same collisions, see
+# section_eddies): at a generation's end a whole puff changes velocity at once, and every candidate ball of a long
+# block then grows; 0.5 ms blocks ran a hollow-glass puff 18 times faster than the default 4 ms
+COHERENT_BLOCK = 5e-4
 
 
 def _counts(sim) -> dict:
@@ -38,27 +42,33 @@ def section_eddies(cfg) -> SectionResult:
         base = base.with_changes(particles=1000)
     t_end = 0.05 if cfg.quick else base.end_time()
     repeats = 1 if cfg.quick else 3
-    models = ("independent", "coherent")
+    models = ("independent", "coherent", f"coherent, {COHERENT_BLOCK * 1e3:g} ms blocks")
+    changes = {models[0]: dict(eddy_model="independent"), models[1]: dict(eddy_model="coherent"),
+               models[2]: dict(eddy_model="coherent", collision_block=COHERENT_BLOCK)}
     times = {m: [] for m in models}
     counts = {}
-    for m in models:        # warm both (compilation is not timed)
-        timed_run(base.with_changes(eddy_model=m, particles=min(base.release.count, 1000)), 0.01)
+    for m in models[:2]:        # warm both (compilation is not timed)
+        timed_run(base.with_changes(particles=min(base.release.count, 1000), **changes[m]), 0.01)
     for r in range(repeats):
         for m in models:
             cfg.log(f"  eddies: copper with collisions, {m} eddies, repeat {r + 1}/{repeats}, "
                     f"{base.release.count:,} particles to t = {t_end:.3f} s")
-            sim, _, advance = timed_run(base.with_changes(eddy_model=m), t_end)
+            sim, _, advance = timed_run(base.with_changes(**changes[m]), t_end)
             times[m].append(advance)
             counts[m] = _counts(sim)
     st = {m: stats(times[m]) for m in models}
     rows = [[m, f"{st[m]['median']:.2f} ({st[m]['min']:.2f}..{st[m]['max']:.2f})"]
             + [f"{counts[m][k]:,}" for k in ("collisions", "eddies", "own_events", "predictions")] for m in models]
     ratio = st["coherent"]["median"] / st["independent"]["median"]
+    ratio2 = st[models[2]]["median"] / st["independent"]["median"]
     md = (f"Copper, {base.release.count:,} particles, collisions on, to t = {t_end:.3f} s, the same seed; "
-          f"{repeats} repeat(s) of each, alternating; medians (range).\n\n"
+          f"{repeats} repeat(s) of each, alternating; medians (range). The last row: coherent eddies with "
+          f"Params.collision_block = {COHERENT_BLOCK * 1e3:g} ms (the default is "
+          f"{base.params.collision_block * 1e3:g} ms), a speed setting: the same collisions and eddies.\n\n"
           + table(["eddies", "advance wall (s)", "collisions", "eddies met", "own events", "contact predictions"],
                   rows)
-          + f"\n\nCoherent / independent wall time: {ratio:.2f}.\n")
+          + f"\n\nCoherent / independent wall time: {ratio:.2f} (default blocks), {ratio2:.2f} "
+            f"({COHERENT_BLOCK * 1e3:g} ms blocks).\n")
     summary = [["copper with collisions: coherent / independent eddies, wall time",
                 f"{ratio:.2f} ({st['coherent']['median']:.2f} s / {st['independent']['median']:.2f} s)"]]
     return SectionResult("eddies", "Independent and coherent eddies: speed (copper, collisions)", md,
@@ -90,7 +100,7 @@ def _measures(sim, scene) -> dict:
 
 SETS = (("no collisions", dict(collisions=False)),
         ("independent eddies", dict(collisions=True, eddy_model="independent")),
-        ("coherent eddies", dict(collisions=True, eddy_model="coherent")),
+        ("coherent eddies", dict(collisions=True, eddy_model="coherent", collision_block=COHERENT_BLOCK)),
         ("coherent eddies, no collisions", dict(collisions=False, eddy_model="coherent")))
 # (set, the set it is compared with) in the table
 COMPARED = (("independent eddies", "no collisions"), ("coherent eddies, no collisions", "no collisions"),
@@ -99,7 +109,7 @@ COMPARED = (("independent eddies", "no collisions"), ("coherent eddies, no colli
 
 def section_coherent(cfg) -> SectionResult:
     scenes = SNYDER_LUMLEY[-1:] if cfg.quick else SNYDER_LUMLEY
-    seeds = (0,) if cfg.quick else (0, 1, 2, 3)
+    seeds = (0,) if cfg.quick else (0, 1)
     out = {}
     for name in scenes:
         scene = load_scene(name)

@@ -579,7 +579,7 @@ class Partition:
 
     homogeneous turbulence: generation g = floor(t / T + phi) over times [(g - phi) T, (g + 1 - phi) T);
     decaying turbulence: g = floor(ln(y/M - xi0) / ln(1 + C/n) + phi), the layer of heights
-        M (xi0 + (1 + C/n)^(g - phi)) .. M (xi0 + (1 + C/n)^(g + 1 - phi)), whose turbulence is that of its lower height;
+        M (xi0 + (1 + C/n)^(g - phi)) .. M (xi0 + (1 + C/n)^(g + 1 - phi)), with the turbulence of its lower height;
     cell side L = (2k/3)^(1/2) T_I of the generation, or W / max(1, round(W / L)) on an axis of period W;
     cell index floor((x - u L) / L) per axis, y taken in the frame moving with the mean flow (y - V t), u the
     generation's offsets; velocity (sqrt(var_lat) z0, V + sqrt(var_str) z1, sqrt(var_lat) z2), z the normals of the
