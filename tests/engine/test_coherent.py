@@ -76,7 +76,8 @@ def test_seen_velocity_is_the_cell_at_the_position(rho, period):
             pos = snap.position[k]
             g = part.generation(pos[1], t)
             idx = part.cell(g, pos, t)
-            if np.array_equal(part.velocity(g, idx), snap.fluid_velocity_seen[k]):
+            # the same cell's velocity up to round-off (the reference takes q^g where the engine takes e^(g ln q))
+            if np.allclose(part.velocity(g, idx), snap.fluid_velocity_seen[k], rtol=1e-12, atol=1e-14):
                 exact += 1
                 continue
             # a neighbour (generation or cell) within a radius
@@ -86,7 +87,7 @@ def test_seen_velocity_is_the_cell_at_the_position(rho, period):
                     gi = g + dg
                     ii = part.cell(gi, pos, t) if dg else idx
                     ii = tuple(ii[c] + off[c] - 1 for c in range(3))
-                    if (np.allclose(part.velocity(gi, ii), snap.fluid_velocity_seen[k], rtol=0, atol=1e-15)
+                    if (np.allclose(part.velocity(gi, ii), snap.fluid_velocity_seen[k], rtol=1e-12, atol=1e-14)
                             and _cell_holds(part, gi, ii, pos, t, 0.5 * d * (1 + 1e-9))):
                         found = True
                         break
