@@ -265,10 +265,12 @@ def _g(alpha, beta, gam, tau, s):
 
 
 @nb.njit(cache=True)
-def first_crossing(alpha, beta, gam, tau, on_entry):
-    """The smallest s >= 0 at which g(s) = alpha + beta s + gam (1 - e^(-s/tau)) is <= 0 (inf: never), given
-    g(0) = alpha >= 0 (the particle inside). ``on_entry``: the boundary the particle came in through, where a
-    slightly negative alpha is round-off and counts as 0 (it leaves again only if it moves outwards).
+def first_crossing(alpha, beta, gam, tau, on_entry, limit):
+    """The smallest s >= 0 at which g(s) = alpha + beta s + gam (1 - e^(-s/tau)) is <= 0 (inf: never, or not before
+    ``limit``, another boundary's crossing), given g(0) = alpha >= 0 (the particle inside). ``on_entry``: the
+    boundary the particle came in through, where a slightly negative alpha is round-off and counts as 0 (it leaves
+    again only if it moves outwards). Since g' >= min(g'(0), beta), the crossing is not before alpha / -min(g'(0),
+    beta): a boundary that cannot be reached before ``limit`` costs no root search.
 
     g' = beta + (gam/tau) e^(-s/tau) runs monotonically from d0 = beta + gam/tau to beta, so g has at most one
     extremum: the root is bracketed on a monotone piece (linear bounds from the slopes), then refined by Newton steps
@@ -283,6 +285,8 @@ def first_crossing(alpha, beta, gam, tau, on_entry):
         if beta >= 0.0:
             return inf
         s = alpha / -beta
+        if s > limit:
+            return inf
         while alpha + beta * s > 0.0:
             s = s * (1.0 + 4e-16) + 1e-300
         return s
@@ -291,6 +295,8 @@ def first_crossing(alpha, beta, gam, tau, on_entry):
         if alpha < 0.0 or d0 < 0.0 or (d0 == 0.0 and beta < 0.0):
             return 0.0
     if d0 >= 0.0 and beta >= 0.0:
+        return inf
+    if alpha > limit * -min(d0, beta):
         return inf
     if d0 < 0.0 and beta < 0.0:
         lo = 0.0
@@ -377,6 +383,9 @@ def cell_exit(F, i, t, P):
     h = 0.5 * F[i, DIAMETER]      # a boundary is crossed when the centre is one radius beyond it
     best = math.inf
     code = np.int64(NO_BOUNDARY)
+    if F[i, GEN_END] < math.inf:
+        best = max(F[i, GEN_END] - t, 0.0)
+        code = np.int64(GENERATION_END)
     for c in range(3):
         x0 = F[i, X0 + c]
         a = F[i, A + c]
@@ -386,11 +395,11 @@ def cell_exit(F, i, t, P):
             continue          # one cell per period along this axis
         lo = F[i, CELL_LO + c] + w * t
         hi = F[i, CELL_HI + c] + w * t
-        s = first_crossing(x0 - lo + h, a - w, gam, tau, entry == 2 * c)
+        s = first_crossing(x0 - lo + h, a - w, gam, tau, entry == 2 * c, best)
         if s < best:
             best = s
             code = np.int64(2 * c)
-        s = first_crossing(hi - x0 + h, w - a, -gam, tau, entry == 2 * c + 1)
+        s = first_crossing(hi - x0 + h, w - a, -gam, tau, entry == 2 * c + 1, best)
         if s < best:
             best = s
             code = np.int64(2 * c + 1)
@@ -398,17 +407,14 @@ def cell_exit(F, i, t, P):
     ay = F[i, A + 1]
     gy = tau * (F[i, V0 + 1] - ay)
     if F[i, GEN_LO] > -math.inf:
-        s = first_crossing(y0 - F[i, GEN_LO] + h, ay, gy, tau, entry == LAYER_LOW)
+        s = first_crossing(y0 - F[i, GEN_LO] + h, ay, gy, tau, entry == LAYER_LOW, best)
         if s < best:
             best = s
             code = np.int64(LAYER_LOW)
     if F[i, GEN_HI] < math.inf:
-        s = first_crossing(F[i, GEN_HI] - y0 + h, -ay, -gy, tau, entry == LAYER_HIGH)
+        s = first_crossing(F[i, GEN_HI] - y0 + h, -ay, -gy, tau, entry == LAYER_HIGH, best)
         if s < best:
             best = s
             code = np.int64(LAYER_HIGH)
-    if F[i, GEN_END] - t < best:
-        best = max(F[i, GEN_END] - t, 0.0)
-        code = np.int64(GENERATION_END)
     F[i, T_EDDY] = t + best
     F[i, EXIT] = float(code)
