@@ -2,9 +2,11 @@
 
 ``eddies``: the copper scene with collisions, run with independent and with coherent eddies alternately, the same
 seed: the median wall time of the advance over the repeats (and its range), the events of each run (eddies met,
-own events, collisions, contact predictions). Coherent eddies give neighbours the same fluid velocity, so fewer
-pairs approach each other: fewer collisions and predictions, more eddy changes (a particle changes eddy at each
-cell it leaves).
+own events, collisions, contact predictions), and coherent eddies once more with 0.5 ms collision blocks. Coherent
+eddies give neighbours the same fluid velocity: half the collisions, but more eddy changes (a particle changes
+eddy at each cell it leaves, and each change costs a search for the next exit), and at a generation's end the
+whole puff changes velocity inside one block, whose grown candidate balls then hold many partners (more
+predictions with the default 4 ms blocks, fewer with 0.5 ms ones).
 
 ``coherent``: the four Snyder & Lumley scenes without collisions, with collisions and independent eddies, and with
 collisions and coherent eddies: the collision totals, <X²> when the puff passes y/M = 171, <u_p²> at 100 ms and
