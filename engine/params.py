@@ -34,8 +34,8 @@ def parse_neighbour_rule(rule: str):
                 return "r", factor
     except ValueError:
         pass
-    raise ValueError(f"Params.collision_neighbours = {rule!r}: must be 'reach' (sigma + v_max dt), 'k<N>' (the N "
-                     f"nearest, N >= 1, e.g. 'k6') or 'r<x>' (within x sigma, x >= 1, e.g. 'r1.1')")
+    raise ValueError(f"Params.collision_neighbours = {rule!r}: must be 'reach' (all that can meet in a step), "
+                     f"'k<N>' (the N nearest, N >= 1, e.g. 'k6') or 'r<x>' (within x sigma, x >= 1, e.g. 'r1.1')")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,9 +94,10 @@ class Params:
             velocities at the step start; contacts a step misses show as overlaps, counted in
             Simulation.counters["missed_overlaps"]; engine/stepped.py).
         collision_step: s, the step of the stepped detection.
-        collision_neighbours: the stepped detection's neighbour rule: "reach" (within sigma + v_max dt, v_max twice
-            the largest speed relative to the puff: every pair that can meet on straight lines in the step), "k<N>"
-            (each particle's N nearest, e.g. "k6"), "r<x>" (within x sigma, e.g. "r1.1").
+        collision_neighbours: the stepped detection's neighbour rule: "reach" (i and j are neighbours when closer than
+            sigma + (|u_i - w| + |u_j - w|) dt, w the puff's mean velocity: every pair that can meet on straight lines
+            in the step), "k<N>" (each particle's N nearest, e.g. "k6"), "r<x>" (within x times the largest diameter,
+            e.g. "r1.1").
         collision_block: s, the longest time window over which candidate pairs are found at once (the engine adapts
             the window to the work below this; a speed setting: results do not depend on it beyond round-off).
         record_collisions: keep a log (time, i, j) of every collision.

@@ -6,9 +6,10 @@ each step:
 1. every particle's position and velocity at t_n come from its exact trajectory (the motion stays exact: only the
    detection is stepped);
 2. each particle's neighbours come from a cell list refreshed every step, by the rule Params.collision_neighbours:
-   its k nearest ("k6": k = 6), or every particle within a radius ("r1.1": 1.1 sigma; "reach": sigma + v_max dt, with
-   v_max twice the largest particle speed relative to the puff's mean, so that every pair that could meet on straight
-   lines within the step is a neighbour);
+   its k nearest ("k6": k = 6), or every particle within a radius ("r1.1": 1.1 times the largest diameter; "reach":
+   sigma + (|u_i - w| + |u_j - w|) dt, with w the puff's mean velocity, so that every pair that could meet on
+   straight lines within the step is a neighbour, and no more: a bound from the fastest particle for every pair would
+   make a step of a few ms hold millions of pairs);
 3. for every neighbour pair, the contact time within the step on straight lines with the velocities at the step
    start (the paper's eq. 3, c = x0 + u_p t): the smaller root of |Dx + Du h| = sigma while approaching;
 4. pairs that overlap at t_n are contacts a step missed: counted ("missed_overlaps", and the deepest overlap relative
@@ -18,7 +19,9 @@ Then the events of the step, the detected contacts and the particles' own events
 processed in time order from one queue: the earliest detected contact is resolved first (both particles moved to
 it on their exact trajectories, the impulse along their actual line of centres; a pair found receding there is
 skipped and counted), and the two particles' pairs are predicted again for the rest of the step, on straight lines
-from the collision with their new velocities (their neighbours keep the straight lines of the step start).
+from the collision with their new velocities (their neighbours keep the straight lines of the step start). A
+particle's own event (an eddy change, a drag refresh) leaves its detection line as it is, so its predicted contacts
+stay valid: they are versioned by a stamp that only collisions bump.
 """
 
 from __future__ import annotations
@@ -83,7 +86,8 @@ def _straight_contact(xb, ub, tb, i, j, t, t_end, sigma, periods):
 @nb.njit(cache=True)
 def step_pairs(F, P, t, dt, kind, value, xb, ub, tb, counters):
     """Steps 1, 2 and 4 of a step starting at t: the detection lines (xb, ub at tb = t) of every particle, the
-    neighbour pairs by the rule (kind "k": value nearest; "r": within value sigma; "reach": sigma + v_max dt), and
+    neighbour pairs by the rule (kind "k": value nearest; "r": within value d_max; "reach": sigma + (s_i + s_j) dt,
+    s the speed relative to the puff's mean), and
     the overlaps a step missed. Returns (pi, pj, n_pairs, deepest overlap / sigma)."""
     n = F.shape[0]
     periods = P[P_PERIODS:P_PERIODS + 3]
@@ -128,23 +132,31 @@ def step_pairs(F, P, t, dt, kind, value, xb, ub, tb, counters):
                         pi[m] = j
                         pj[m] = i
                         m += 1
+    elif kind == 2:
+        pi, pj = pairs_within(xb, np.full(n, 0.5 * value * d_max), periods)
+        m = pi.shape[0]
     else:
-        if kind == 2:
-            radius = value * d_max
-        else:
-            v_max = 0.0
-            for i in range(n):
-                v2 = 0.0
-                for c in range(3):
-                    v2 += (ub[i, c] - w[c]) ** 2
-                v_max = max(v_max, math.sqrt(v2))
-            radius = d_max + 2.0 * v_max * dt
-        pi, pj = pairs_within(xb, np.full(n, 0.5 * radius), periods)
+        # reach: i and j can meet on their straight lines within the step only if |x_j - x_i| <= r_i + r_j +
+        # (|u_i - w| + |u_j - w|) dt, whatever the reference velocity w (the puff's mean velocity here): each particle
+        # reaches its own radius plus its own speed relative to the puff times the step (the 1e-9 keeps a pair that
+        # meets at the step's very end)
+        ext = np.empty(n)
+        for i in range(n):
+            v2 = 0.0
+            for c in range(3):
+                v2 += (ub[i, c] - w[c]) ** 2
+            ext[i] = 0.5 * F[i, DIAMETER] * (1.0 + 1e-9) + math.sqrt(v2) * dt
+        pi, pj = pairs_within(xb, ext, periods)
         m = pi.shape[0]
     counters[S_PAIRS] += m
-    # overlaps at the step start: contacts that an earlier step missed (every pair within sigma, whatever the rule)
+    # overlaps at the step start: contacts that an earlier step missed (every pair within sigma, whatever the rule;
+    # a radius rule's pairs hold them all, as its radius is at least the largest diameter)
     deepest = 0.0
-    oi, oj = pairs_within(xb, 0.5 * F[:, DIAMETER], periods)
+    if kind == 1:
+        oi, oj = pairs_within(xb, 0.5 * F[:, DIAMETER], periods)
+    else:
+        oi = pi[:m]
+        oj = pj[:m]
     for q in range(oi.shape[0]):
         i = oi[q]
         j = oj[q]
@@ -170,7 +182,7 @@ class StepQueue(NamedTuple):
 
 
 @nb.njit(cache=True)
-def step_queue(F, I, P, pi, pj, m, xb, ub, tb, t, t_end, q_old, counters):
+def step_queue(F, I, P, pi, pj, m, xb, ub, tb, cstamp, t, t_end, q_old, counters):
     """Step 3: the detected contacts of the neighbour pairs and the particles' own events before t_end, queued; the
     neighbour lists for re-prediction. Returns the StepQueue."""
     n = F.shape[0]
@@ -207,7 +219,7 @@ def step_queue(F, I, P, pi, pj, m, xb, ub, tb, t, t_end, q_old, counters):
         tc = _straight_contact(xb, ub, tb, i, j, t, t_end, sigma, periods)
         counters[S_PREDICTIONS] += 1
         if tc < t_end:
-            hn = heap_push(ht, hd, hn, tc, np.int64(KIND_COLLISION), i, j, I[i, STAMP], I[j, STAMP])
+            hn = heap_push(ht, hd, hn, tc, np.int64(KIND_COLLISION), i, j, cstamp[i], cstamp[j])
     for i in range(n):
         t_own = min(F[i, T_EDDY], F[i, T_REFRESH])
         if t_own < t_end:
@@ -218,8 +230,8 @@ def step_queue(F, I, P, pi, pj, m, xb, ub, tb, t, t_end, q_old, counters):
 
 
 @nb.njit(cache=True)
-def run_step(F, I, key, P, obs, sbuf, sq, xb, ub, tb, counters, log_t, log_i, log_j, n_log, k, k_stop, t_stop_step,
-             t_end, dt):
+def run_step(F, I, key, P, obs, sbuf, sq, xb, ub, tb, cstamp, counters, log_t, log_i, log_j, n_log, k, k_stop,
+             t_stop_step, t_end, dt):
     """The events of the step up to min(t_end, the step's end) in time order, with the samples that fall in it (as
     the exact engine's run_block). Returns (StepQueue, log arrays, log length, next sample, time reached, status)."""
     ht = sq.ht
@@ -258,7 +270,11 @@ def run_step(F, I, key, P, obs, sbuf, sq, xb, ub, tb, counters, log_t, log_i, lo
         sa = hd[0, 3]
         sb = hd[0, 4]
         hn = heap_pop(ht, hd, hn)
-        if I[a, STAMP] != sa or (kind == KIND_COLLISION and I[b, STAMP] != sb):
+        if kind == KIND_OWN:
+            lapsed = I[a, STAMP] != sa
+        else:
+            lapsed = cstamp[a] != sa or cstamp[b] != sb
+        if lapsed:
             counters[S_STALE] += 1
             continue
         if kind == KIND_OWN:
@@ -291,6 +307,7 @@ def run_step(F, I, key, P, obs, sbuf, sq, xb, ub, tb, counters, log_t, log_i, lo
         for q in (a, b):
             F[q, T_REFRESH] = next_refresh(F, q, t, P)
             I[q, STAMP] += 1
+            cstamp[q] += 1
             # the new detection line: from the collision, with the new velocity
             for c in range(3):
                 xb[q, c] = F[q, X0 + c]
@@ -323,7 +340,7 @@ def run_step(F, I, key, P, obs, sbuf, sq, xb, ub, tb, counters, log_t, log_i, lo
                 tc = _straight_contact(xb, ub, tb, q, j, t, t_stop_step, sigma, periods)
                 counters[S_PREDICTIONS] += 1
                 if tc < t_stop_step:
-                    hn = heap_push(ht, hd, hn, tc, np.int64(KIND_COLLISION), q, j, I[q, STAMP], I[j, STAMP])
+                    hn = heap_push(ht, hd, hn, tc, np.int64(KIND_COLLISION), q, j, cstamp[q], cstamp[j])
             t_own = min(F[q, T_EDDY], F[q, T_REFRESH])
             if t_own < t_stop_step:
                 hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), q, np.int64(-1), I[q, STAMP], np.int64(0))
@@ -345,6 +362,7 @@ class SteppedCollider:
         self.xb = np.zeros((n, 3))
         self.ub = np.zeros((n, 3))
         self.tb = np.zeros(n)
+        self.cstamp = np.zeros(n, np.int64)   # detection-line version: bumps at collisions only
         self.queue = StepQueue(np.zeros(1024), np.zeros((1024, 5), np.int64), np.zeros(n + 1, np.int64),
                                np.zeros(1024, np.int64), np.zeros(1, np.int64))
         self.step_end = 0.0      # the end of the step in progress (no step yet: 0)
@@ -365,9 +383,9 @@ class SteppedCollider:
         while True:
             if self.in_step:
                 (self.queue, self.log_t, self.log_i, self.log_j, self.n_log, k, t,
-                 status) = run_step(F, I, key, phys, obs, sbuf, self.queue, self.xb, self.ub, self.tb, self.counters,
-                                    self.log_t, self.log_i, self.log_j, self.n_log, k, k_stop, self.step_end, t_end,
-                                    dt)
+                 status) = run_step(F, I, key, phys, obs, sbuf, self.queue, self.xb, self.ub, self.tb, self.cstamp,
+                                    self.counters, self.log_t, self.log_i, self.log_j, self.n_log, k, k_stop,
+                                    self.step_end, t_end, dt)
                 if status < 0:
                     return k, -3 - status
                 if t >= self.step_end:
@@ -392,8 +410,8 @@ class SteppedCollider:
             pi, pj, m, deepest = step_pairs(F, phys, t0, self.step, self.rule[0], self.rule[1], self.xb, self.ub,
                                             self.tb, self.counters)
             self.deepest_overlap = max(self.deepest_overlap, float(deepest))
-            self.queue = step_queue(F, I, phys, pi, pj, m, self.xb, self.ub, self.tb, t0, t1, self.queue,
-                                    self.counters)
+            self.queue = step_queue(F, I, phys, pi, pj, m, self.xb, self.ub, self.tb, self.cstamp, t0, t1,
+                                    self.queue, self.counters)
             self.step_end = t1
             self.in_step = True
 

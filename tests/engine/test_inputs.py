@@ -133,6 +133,18 @@ def test_good_edge_cases_are_accepted():
     ("drag_tolerance", "0.01", ["finite number"]),
     ("eddy_start", "random", ["stationary", "synchronised"]),
     ("contact_solver", "newton", ["auto", "root-search"]),
+    ("collision_detection", "tree", ["exact", "stepped"]),
+    ("collision_detection", None, ["exact", "stepped"]),
+    ("collision_step", 0.0, ["> 0"]),
+    ("collision_step", -1e-4, ["> 0"]),
+    ("collision_step", math.inf, ["finite"]),
+    ("collision_step", "1e-4", ["finite number"]),
+    ("collision_neighbours", "k0", ["'k<N>'", "N >= 1"]),
+    ("collision_neighbours", "k2.5", ["'k<N>'"]),
+    ("collision_neighbours", "r0.5", ["'r<x>'", "x >= 1"]),
+    ("collision_neighbours", "rnan", ["'r<x>'"]),
+    ("collision_neighbours", "nearest", ["'reach'", "'k<N>'", "'r<x>'"]),
+    ("collision_neighbours", 6, ["'reach'", "'k<N>'"]),
 ])
 def test_params_reject_bad_values(field, value, words):
     """Params(field=bad) raises ValueError whose message names Params.<field> and the allowed values."""
