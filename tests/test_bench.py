@@ -103,3 +103,47 @@ def test_unknown_section_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(bench.BenchError, match="nonsense"):
         bench.run_bench(tmp_path, sections=["nonsense"])
     assert list(tmp_path.iterdir()) == []      # refused before anything was written
+
+
+def test_collision_accuracy_section_measures_the_stepped_detection(report):
+    """The collision-accuracy section (--quick: 1,000 particles to 120 ms): the exact run is its own reference (all
+    of its collisions found, no error); every stepped run's counts are the engine's (the first 50 ms hold no more
+    than the whole run, and the share found is a share); the finer step finds more of the exact run's collisions
+    in the first 50 ms and misses fewer overlaps, less deeply, than the step ten times coarser (the straight-line
+    error of a step grows with the step); the work-precision plot is written."""
+    text = (report / "report.md").read_text()
+    assert "](collision-accuracy.png)" in text
+    assert (report / "collision-accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    data = json.loads((report / "results.json").read_text())["sections"]["collision-accuracy"]
+    assert set(data["scenes"]) == {"copper", "corn-pollen"}
+    for name, s in data["scenes"].items():
+        rows = s["rows"]
+        exact = rows["exact"]
+        assert exact["found_share"] == 1.0 and exact["max_abs_error"] == 0.0, name
+        for label, r in rows.items():
+            assert 0 < r["first_50_ms"] <= r["total"], (name, label)
+            assert 0.0 <= r["found_share"] <= 1.0, (name, label)
+        fine, coarse = rows["step 0.1 ms, reach"], rows["step 1 ms, reach"]
+        assert fine["found_share_first_50_ms"] > coarse["found_share_first_50_ms"], name
+        assert fine["missed_overlaps"] < coarse["missed_overlaps"], name
+        assert fine["deepest_overlap"] < coarse["deepest_overlap"], name
+        assert s["noise"]["found_share"] is None and s["noise"]["max_abs_error"] > 0, name
+
+
+def test_paper_totals_section_counts_each_hypothesis(report):
+    """The paper-totals section runs each variant on copper and corn pollen; its ways of counting one run are
+    bound as they must be (distinct pairs <= binary collisions, particles that collided <= twice the distinct pairs
+    and <= the particles; the collision counts of the particles add up to twice the binary collisions; the first
+    50 ms no more than the whole run), and a wider release gap gives fewer collisions early (the lattice is less
+    dense)."""
+    data = json.loads((report / "results.json").read_text())["sections"]["paper-totals"]
+    by_label = {v["label"]: v for v in data["variants"]}
+    for v in data["variants"]:
+        for name, c in v["scenes"].items():
+            assert c["distinct_pairs"] <= c["total"], (v["label"], name)
+            assert c["particles_collided"] <= min(2 * c["distinct_pairs"], 1000), (v["label"], name)
+            assert c["first_50_ms"] <= c["total"] and c["per_particle_sum"] == 2 * c["total"], (v["label"], name)
+        assert v["ratio"] == v["scenes"]["corn-pollen"]["total"] / v["scenes"]["copper"]["total"]
+    base, wide = by_label["exact engine, default scenes"], by_label["gap 2 d"]
+    for name in ("copper", "corn-pollen"):
+        assert wide["scenes"][name]["first_50_ms"] < base["scenes"][name]["first_50_ms"], name

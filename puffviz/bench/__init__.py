@@ -10,9 +10,10 @@ the headline numbers, the source of the README's speed table) and ``results.json
     drag_refresh.py   the error of holding the drag factor fixed against solve_ivp, and its cost
     movie.py          frames per second of ``puffviz movie``, and the share of time simulating
     collisions.py     copper with collisions: cold and warm, events per second
+    collision_accuracy.py  the stepped collision detection against the exact engine: error against wall time
     neighbours.py     the engine's neighbour search against cKDTree and freud
     scaling.py        time per simulated second from 10^3 to 10^6 particles
-    totals.py         what sets the collision total (volume fraction, turbulence, seed)
+    totals.py         what sets the collision total (volume fraction, turbulence, seed); the paper's totals tested
     sweep.py          the same sweep on 1 and 2 local Dask workers
     app.py            the app in Chromium (browser.py drives it): view rate, first start, pace, latency, plot lag
     soak.py           the app for 30 minutes in three tabs, and ten clean stops
@@ -27,6 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from .app import section_app
+from .collision_accuracy import section_collision_accuracy
 from .collisions import section_collisions
 from .copper import section_copper
 from .drag_refresh import section_drag_refresh
@@ -36,16 +38,20 @@ from .neighbours import section_neighbours
 from .scaling import section_scaling
 from .soak import section_soak
 from .sweep import section_sweep
-from .totals import section_totals
+from .totals import section_paper_totals, section_totals
 
 SECTIONS: dict[str, tuple[str, Callable[[Config], SectionResult]]] = {
     "copper": ("the copper scene without collisions: cold and warm wall time", section_copper),
     "drag-refresh": ("drag refresh interval: error against solve_ivp and cost", section_drag_refresh),
     "movie": ("puffviz movie: frames per second at 1280x720, share of time simulating", section_movie),
     "collisions": ("the copper scene with collisions: cold and warm, events per second", section_collisions),
+    "collision-accuracy": ("stepped collision detection against the exact engine: error against wall time",
+                           section_collision_accuracy),
     "neighbours": ("neighbour search: the engine's cell grid against cKDTree and freud", section_neighbours),
     "scaling": ("time per simulated second from 10^3 to 10^6 particles", section_scaling),
     "totals": ("what sets the copper collision total: volume fraction, turbulence, seed", section_totals),
+    "paper-totals": ("the paper's collision totals: stepped detection, release geometry, first eddies, counting",
+                     section_paper_totals),
     "sweep": ("the same sweep on 1 and 2 local Dask workers: speed-up, overhead per run", section_sweep),
     "app": ("the app in Chromium: view updates per second, first frame, control latency, plot lag", section_app),
     "soak": ("the app for 30 minutes in three tabs: memory, errors, workers stopping, clean SIGTERM", section_soak),
