@@ -288,10 +288,10 @@ def plot_work_precision(path, data) -> str:
         steps = [r for r in rows.values() if r["step_s"] is not None and r["rule"] == data["default_rule"]]
         steps.sort(key=lambda r: -r["step_s"])
         rules = [(lab, r) for lab, r in rows.items() if r["step_s"] == data["rule_step_s"]]
-        for ax, key in ((ax_e, "max_abs_error"), (ax_f, "missed_share"), (ax_t, "total")):
+        for ax, key in ((ax_e, "max_abs_error"), (ax_f, "missed_per_collision"), (ax_t, "total")):
             def y(r):
-                if key == "missed_share":
-                    return max(1.0 - r["found_share"], 1e-4)
+                if key == "missed_per_collision":
+                    return max((r["missed_overlaps"] or 0) / max(exact["total"], 1), 1e-6)
                 return max(r[key], 1e-4) if key == "max_abs_error" else r[key]
             ax.plot([r["wall_s"] for r in steps], [y(r) for r in steps], "o-", color=c,
                     label=f"{name}: steps ({data['default_rule']})")
@@ -315,16 +315,19 @@ def plot_work_precision(path, data) -> str:
                 ax.axvline(exact["wall_s"], color=c, ls="-.", lw=0.8, alpha=0.6)
     ax_e.set_yscale("log")
     ax_f.set_yscale("log")
+    ticks = matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}" if f"{x:.0e}"[0] in "125" else "")
     for ax in axes:
         ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(ticks)
+        ax.xaxis.set_minor_formatter(ticks)
         ax.set_xlabel("wall time of the run (s, one run, shared machine)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
-    ax_e.set_ylabel("largest |relative error| (<X²>, <u_p²> at 100 ms and end; R11 integrals)")
-    ax_f.set_ylabel("share of the exact run's collisions not found")
+    ax_e.set_ylabel("largest |relative error| of <X²>, <u_p²>, R11 integrals")
+    ax_f.set_ylabel("overlaps missed per collision of the exact run")
     ax_t.set_ylabel("binary collisions")
-    ax_e.set_title("statistics error against cost (dash-dot: exact run's wall time)", fontsize=10)
-    ax_f.set_title("collisions missed against cost", fontsize=10)
+    ax_e.set_title("statistics against the exact run (dash-dot: its wall time)", fontsize=10)
+    ax_f.set_title("contacts the steps missed against cost", fontsize=10)
     ax_t.set_title("collision total against cost", fontsize=10)
     fig.suptitle("Stepped collision detection against the exact engine", fontsize=11)
     fig.tight_layout()
