@@ -82,14 +82,9 @@ def paper_variants(quick: bool) -> list:
                       ("(c) first eddies", "synchronised start", {"eddy_start": "synchronised"}),
                       ("(a) stepped", "step 1 ms, k1", {"collision_detection": "stepped", "collision_step": 1e-3,
                                                         "collision_neighbours": "k1"})]
+    # the stepped runs last: with k nearest they cost ten times the exact engine (the rest of the table comes from
+    # the collision-accuracy section)
     return out + [
-        ("(a) stepped", "step 1 ms, k1 (the pilot's nearest only)",
-         {"collision_detection": "stepped", "collision_step": 1e-3, "collision_neighbours": "k1"}),
-        ("(a) stepped", "step 3 ms, k1", {"collision_detection": "stepped", "collision_step": 3e-3,
-                                          "collision_neighbours": "k1"}),
-        ("(a) stepped", "step 3 ms, k6", {"collision_detection": "stepped", "collision_step": 3e-3,
-                                          "collision_neighbours": "k6"}),
-        ("(b) release", "touching lattice (gap 0)", {"release": {"gap": 0.0}}),
         ("(b) release", "gap 2 d", {"release": {"gap": 2.0}}),
         ("(b) release", "gap 2.885 d: the lattice's own solids fraction is alpha, it fills the period",
          {"release": {"gap": 2.885}}),
@@ -102,6 +97,8 @@ def paper_variants(quick: bool) -> list:
          {"eddy_start": "synchronised", "drag_refresh": "eddies-and-collisions"}),
         ("(d) the paper's other choices", "smooth spheres (beta = -1)", {"tangential_restitution": -1.0}),
         ("(d) the paper's other choices", "half the volume fraction", {"volume_fraction": 0.00445}),
+        ("(a) stepped", "step 3 ms, k1 (the pilot's nearest only)",
+         {"collision_detection": "stepped", "collision_step": 3e-3, "collision_neighbours": "k1"}),
     ]
 
 
@@ -140,7 +137,7 @@ def count_collisions(sim, grid_mesh) -> dict:
 def section_paper_totals(cfg) -> SectionResult:
     """Bench section ``paper-totals``: each hypothesis for the paper's collision totals, on copper and corn pollen."""
     import time
-    rows, data = [], {"paper": PAPER, "variants": []}
+    data = {"paper": PAPER, "variants": []}
     for hyp, label, changes in paper_variants(cfg.quick):
         entry = {"hypothesis": hyp, "label": label, "changes": {k: v for k, v in changes.items()}, "scenes": {}}
         for name in ("copper", "corn-pollen"):
@@ -157,12 +154,23 @@ def section_paper_totals(cfg) -> SectionResult:
             c["wall_s"] = time.perf_counter() - t0
             c["missed_overlaps"] = sim.counters.get("missed_overlaps")
             entry["scenes"][name] = c
+            cfg.log(f"  paper-totals: {name}, {label}: {c['total']:,} collisions ({c['first_50_ms']:,} in the first "
+                    f"50 ms), {c['wall_s']:.1f} s")
         cu, co = entry["scenes"]["copper"], entry["scenes"]["corn-pollen"]
         entry["ratio"] = co["total"] / max(cu["total"], 1)
         entry["reproduces"] = bool(abs(cu["total"] / PAPER["copper"] - 1) <= MATCH_TOTAL
                                    and abs(co["total"] / PAPER["corn-pollen"] - 1) <= MATCH_TOTAL
                                    and abs(entry["ratio"] - PAPER_RATIO) <= MATCH_RATIO)
         data["variants"].append(entry)
+    return SectionResult("paper-totals", "The paper's collision totals put to the test",
+                         paper_totals_markdown(data, cfg.quick), data=data)
+
+
+def paper_totals_markdown(data, quick) -> str:
+    rows = []
+    for entry in data["variants"]:
+        hyp, label = entry["hypothesis"], entry["label"]
+        cu, co = entry["scenes"]["copper"], entry["scenes"]["corn-pollen"]
         rows.append([hyp, label, f"{cu['total']:,}", f"{co['total']:,}", f"{entry['ratio']:.2f}",
                      f"{cu['first_50_ms']:,} / {co['first_50_ms']:,}",
                      "–" if cu["until_y_over_m_171"] is None else
@@ -170,7 +178,7 @@ def section_paper_totals(cfg) -> SectionResult:
                      f"{cu['distinct_pairs']:,} / {co['distinct_pairs']:,}",
                      f"{cu['particles_collided']:,} / {co['particles_collided']:,}",
                      "yes" if entry["reproduces"] else "no"])
-    md = (f"Copper and corn pollen, {'1,000 particles to 0.1 s (--quick)' if cfg.quick else '12,800 particles to the '
+    return (f"Copper and corn pollen, {'1,000 particles to 0.1 s (--quick)' if quick else '12,800 particles to the '
           'scenes end (y/M 171 plus the R11 lag window)'}, seed 0; the paper: copper {PAPER['copper']:,}, corn pollen "
           f"{PAPER['corn-pollen']:,}, ratio {PAPER_RATIO:.2f}. *reproduces*: both totals within "
           f"{MATCH_TOTAL:.0%} and the ratio within {MATCH_RATIO}. The other columns count the same runs other ways "
@@ -178,4 +186,3 @@ def section_paper_totals(cfg) -> SectionResult:
           "particles to there); distinct pairs; particles that collided at least once.\n\n"
           + table(["hypothesis", "setting", "copper", "corn pollen", "ratio", "first 50 ms", "until y/M 171",
                    "distinct pairs", "particles collided", "reproduces"], rows))
-    return SectionResult("paper-totals", "The paper's collision totals put to the test", md, data=data)
