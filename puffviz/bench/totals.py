@@ -89,6 +89,8 @@ def paper_variants(quick: bool) -> list:
         ("(b) release", "gap 2.885 d: the lattice's own solids fraction is alpha, it fills the period",
          {"release": {"gap": 2.885}}),
         ("(b) release", "flat lattice 40 x 8 x 40 (H / 4)", {"release": {"shape": (40, 8, 40)}}),
+        ("(b) release", "flatter lattice 64 x 4 x 50 (H / 8)", {"release": {"shape": (64, 4, 50)}}),
+        ("(b) release", "flatter lattice 80 x 2 x 80 (H / 16)", {"release": {"shape": (80, 2, 80)}}),
         ("(b) release", "tall lattice 10 x 128 x 10 (H x 4)", {"release": {"shape": (10, 128, 10)}}),
         ("(c) first eddies", "synchronised start (the paper's)", {"eddy_start": "synchronised"}),
         ("(d) the paper's other choices", "drag refreshed at eddy changes and collisions only",
