@@ -29,14 +29,20 @@ def section_collisions(cfg) -> SectionResult:
     cfg.log(f"  collisions: warm-up (compiles if the cache is empty), {n} particles to t = {t_end:.3f} s")
     timed_run(with_c, 0.002)
     timed_run(without, 0.002)
-    warm, base_warm, counters = [], [], None
+    paper_drag = with_c.with_changes(drag_refresh="eddies-and-collisions")
+    timed_run(paper_drag, 0.002)
+    warm, base_warm, paper_warm, counters, paper_counters = [], [], [], None, None
     for r in range(repeats):
         sim, _, adv = timed_run(with_c, t_end)
         warm.append(adv)
         counters = sim.counters
         _, _, adv0 = timed_run(without, t_end)
         base_warm.append(adv0)
-        cfg.log(f"  collisions: repeat {r + 1}/{repeats}: {adv:.2f} s with, {adv0:.2f} s without")
+        sim_p, _, adv_p = timed_run(paper_drag, t_end)
+        paper_warm.append(adv_p)
+        paper_counters = sim_p.counters
+        cfg.log(f"  collisions: repeat {r + 1}/{repeats}: {adv:.2f} s with, {adv0:.2f} s without, {adv_p:.2f} s "
+                f"with the paper's drag refresh")
     changes = {"particles": n, "collisions": True}
     if cfg.quick:
         cold = None
@@ -55,6 +61,14 @@ def section_collisions(cfg) -> SectionResult:
         ["target (full scene warm, with collisions)",
          "n/a in --quick" if cfg.quick else f"<= {TARGET_COLLISIONS_WARM_S} s: "
                                             f"{'met' if ws['median'] <= TARGET_COLLISIONS_WARM_S else 'not met'}"],
+    ]
+    ps = stats(paper_warm)
+    rows += [
+        ["warm advance, with collisions, the paper's drag refresh (eddy changes and collisions only) (s)",
+         f"{fmt_t(ps)}; {paper_counters['own_events']:,} own events against {counters['own_events']:,} with the "
+         f"error-bound refresh, {paper_counters['collisions']:,} collisions"],
+        ["cost of the accurate drag refresh: default / paper's refresh (paired)",
+         fmt_t(stats(np.array(warm) / np.array(paper_warm)))],
     ]
     if cold is not None:
         rows.append(["cold: build + advance in a fresh process, empty cache (s)",
@@ -76,9 +90,11 @@ def section_collisions(cfg) -> SectionResult:
     md = (f"{n:,} copper particles, collisions on, to t = {t_end:.3f} s ({what}), "
           f"{repeats} paired repeat(s), median (min..max).\n\n" + table(["quantity", "value"], rows))
     what = f"copper{'' if n == 12800 else f', {n:,} particles'}, with collisions"
-    summary = [[f"{what}: warm run (s)", f"{fmt_t(ws)}, ×{ratio['median']:.1f} the run without"]]
+    summary = [[f"{what}: warm run (s)", f"{fmt_t(ws)}, ×{ratio['median']:.1f} the run without"],
+               [f"{what}, the paper's drag refresh: warm run (s)", fmt_t(ps)]]
     if cold is not None:
         summary.append([f"{what}: cold start, empty numba cache (s)", f"{cold['process_s']:.1f}"])
     return SectionResult("collisions", "Copper with collisions", md,
                          data={"warm": ws, "without": bs, "ratio": ratio, "cold": cold, "counters": counters,
+                               "paper_drag_refresh": ps, "paper_drag_refresh_counters": paper_counters,
                                "particles": n, "t_end": t_end}, summary=summary)
