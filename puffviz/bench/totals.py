@@ -180,8 +180,9 @@ def paper_totals_markdown(data, quick) -> str:
                      f"{cu['distinct_pairs']:,} / {co['distinct_pairs']:,}",
                      f"{cu['particles_collided']:,} / {co['particles_collided']:,}",
                      "yes" if entry["reproduces"] else "no"])
-    return (f"Copper and corn pollen, {'1,000 particles to 0.1 s (--quick)' if quick else '12,800 particles to the '
-          'scenes end (y/M 171 plus the R11 lag window)'}, seed 0; the paper: copper {PAPER['copper']:,}, corn pollen "
+    size = ("1,000 particles to 0.1 s (--quick)" if quick
+            else "12,800 particles to the scenes' end (y/M 171 plus the R11 lag window)")
+    return (f"Copper and corn pollen, {size}, seed 0; the paper: copper {PAPER['copper']:,}, corn pollen "
           f"{PAPER['corn-pollen']:,}, ratio {PAPER_RATIO:.2f}. *reproduces*: both totals within "
           f"{MATCH_TOTAL:.0%} and the ratio within {MATCH_RATIO}. The other columns count the same runs other ways "
           "(copper / corn pollen): the first 50 ms; until the puff's mean height passes y/M 171 (the paper tracks the "
