@@ -17,11 +17,12 @@ CELLS = [
     'app = PuffApp(scene="classroom-puff", particles=300, speed=200)\n'
     "app",
     "app.play()",
-    # the kernel's loop runs the app between cells: give it time, then look
+    # the kernel's loop runs the app between cells: give it time (up to 30 s; the plots follow the picture at most
+    # four times a second), then look
     "import asyncio\n"
     "for _ in range(600):\n"
     "    await asyncio.sleep(0.05)\n"
-    "    if app.frame is not None and app.frame.time > 0.02:\n"
+    "    if app.frame is not None and app.frame.time > 0.02 and app._plots.n_rows > 5:\n"
     "        break\n"
     "f = app.frame\n"
     "print('FRAME', f.seq, f.time, f.running, len(f.jpeg), app.image.jpeg == f.jpeg, app._plots.n_rows)",
