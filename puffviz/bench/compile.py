@@ -10,15 +10,10 @@ compiles no collision kernel.
 
 from __future__ import annotations
 
-import json
-import os
 import shutil
-import subprocess
-import sys
 import tempfile
-import time
 
-from .framework import BenchError, SectionResult, fmt_t, stats, table
+from .framework import SectionResult, fmt_t, run_script, stats, table
 
 TARGET_COLD_S = {False: 10.0, True: 20.0}      # first run's compile time, without and with collisions
 COLLISION_MODULES = ("engine.collisions", "engine.contact", "engine.calendar", "engine.stepped")
@@ -55,17 +50,7 @@ print("BENCH-JSON " + json.dumps({"import_s": t1 - t0, "build_s": t2 - t1, "adva
 
 
 def _fresh(changes: dict, t_end: float, cache: str) -> dict:
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps({"changes": changes, "t_end": t_end})],
-                          env=env, capture_output=True, text=True, timeout=1800)
-    wall = time.perf_counter() - t0
-    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("BENCH-JSON ")]
-    if proc.returncode != 0 or not line:
-        raise BenchError(f"compile bench: the fresh process failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
-    out = json.loads(line[-1][len("BENCH-JSON "):])
-    out["process_s"] = wall
-    return out
+    return run_script(SCRIPT, {"changes": changes, "t_end": t_end}, cache)
 
 
 def section_compile(cfg) -> SectionResult:

@@ -131,22 +131,28 @@ print("BENCH-JSON " + json.dumps({"import_s": t1 - t0, "scene_s": t2 - t1, "buil
 """
 
 
-def subprocess_run(scene: str, changes: dict, cache_dir: str | None, extra_env: dict | None = None) -> dict:
-    """One run of the scene in a fresh Python process; ``cache_dir`` set = NUMBA_CACHE_DIR there (empty = cold)."""
+def run_script(script: str, payload: dict, cache_dir: str | None, extra_env: dict | None = None) -> dict:
+    """Run ``script`` (Python source that prints one "BENCH-JSON {...}" line) in a fresh process with ``payload``
+    as its JSON argument; ``cache_dir`` set = NUMBA_CACHE_DIR there (empty = cold). Its dict, plus process_s."""
     env = dict(os.environ)
     env.update(extra_env or {})
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", COLD_SCRIPT, json.dumps({"scene": scene, "changes": changes})],
-                          env=env, capture_output=True, text=True, timeout=1800)
+    proc = subprocess.run([sys.executable, "-c", script, json.dumps(payload)], env=env, capture_output=True,
+                          text=True, timeout=1800)
     total = time.perf_counter() - t0
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("BENCH-JSON ")]
     if proc.returncode != 0 or not line:
-        raise RuntimeError(f"bench subprocess failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+        raise BenchError(f"bench subprocess failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
     result = json.loads(line[-1][len("BENCH-JSON "):])
     result["process_s"] = total
     return result
+
+
+def subprocess_run(scene: str, changes: dict, cache_dir: str | None, extra_env: dict | None = None) -> dict:
+    """One run of the scene in a fresh Python process; ``cache_dir`` set = NUMBA_CACHE_DIR there (empty = cold)."""
+    return run_script(COLD_SCRIPT, {"scene": scene, "changes": changes}, cache_dir, extra_env)
 
 
 
