@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from ..scenes import load_scene
-from .browser import PageProbe, ServedApp, chromium_executable, click, launch_chromium
+from .browser import PageProbe, ServedApp, chromium_executable, click, launch_chromium, pause
 from .framework import SectionResult, load_average, subprocess_run, table
 
 TARGET_FPS = 30.0                  # view updates per second at 12,800 particles with collisions
@@ -103,8 +103,7 @@ def measure(page, probe: PageProbe, seconds: float = 4.0, log=print, latency_rep
         time.sleep(0.6)
     out["latency_s"] = {k: dict(median=float(np.median(v)), max=float(np.max(v)), n=len(v)) for k, v in lat.items()}
     log(f"  app: plot lag max {out['plot_lag_s']['max']:.3f} s")
-    if probe.readout()["status"] == "running":
-        click(page, "Pause")
+    pause(page, probe)
     return out
 
 
@@ -159,9 +158,7 @@ def view_rate(page, probe: PageProbe, seconds: float, settle: float = 1.0) -> di
 
 def watch_whole(page, probe: PageProbe, timeout: float = 300.0) -> float:
     """Wall seconds from pressing Play at the release to the page showing the end of the run."""
-    if probe.readout()["status"] == "running":
-        click(page, "Pause")
-        probe.wait_readout(lambda r: r["status"] != "running", timeout=30, after=probe.last_input())
+    pause(page, probe)
     run = probe.readout()["run"]
     click(page, "↺  Reset")
     probe.wait_readout(lambda r: r["run"] > run, timeout=60, after=probe.last_input())
@@ -342,8 +339,7 @@ def screenshot_app(path, query: str = "compare=true&speed=1000", until_ms: float
         probe.wait_readout(lambda r: r["seq"] >= 1, timeout=120)
         click(page, "Play")
         probe.wait_readout(lambda r: r["t"] * 1000.0 >= until_ms, timeout=timeout)
-        click(page, "Pause")
-        last = probe.wait_readout(lambda r: r["status"] == "paused", timeout=30, after=probe.last_input())
+        last = pause(page, probe)
         time.sleep(1.0)
         page.screenshot(path=str(path), full_page=True)
         page.close()

@@ -257,3 +257,27 @@ class PageProbe:
 def click(page, label: str):
     """Click the page's button named ``label``."""
     page.get_by_role("button", name=label).click()
+
+
+def pause(page, probe: "PageProbe", timeout: float = 30.0) -> dict:
+    """Bring the page to a stop and return the readout that shows it stopped.
+
+    Play and Pause are one toggle whose label follows the state, and a run that reaches its end turns it back to
+    Play by itself: a run read as running can end before a click on "Pause" lands, and then there is no such button
+    to press. So this presses Pause only while there is one, and waits for a readout that is not running."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        r = probe.readout()
+        if r["status"] != "running":
+            return r
+        button = page.get_by_role("button", name="Pause")
+        try:
+            button.click(timeout=1000)
+        except PlaywrightTimeout:           # the label changed under us: the readout says what happened
+            continue
+        try:
+            return probe.wait_readout(lambda r: r["status"] != "running", timeout=5.0, after=probe.last_input())
+        except TimeoutError:
+            continue
+    raise TimeoutError(f"the page did not stop within {timeout} s (last readout: {probe.readout()})")
