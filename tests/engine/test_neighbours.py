@@ -162,7 +162,8 @@ def test_pairs_within_is_the_same_search_in_one_call():
 def test_k_nearest_against_numpy(seed):
     """engine.neighbours.k_nearest (the stepped collision detection's "k nearest" rule) against a full distance
     matrix: the same neighbour sets (ties aside: distances are random floats) and distances, for boxes periodic in
-    none, some or all axes, and cells smaller and larger than the k-th neighbour distance."""
+    none, some or all axes, cells smaller and larger than the k-th neighbour distance, and points spread evenly or in a
+    dense core with a sparse halo."""
     from engine.neighbours import k_nearest
 
     rng = np.random.default_rng(200 + seed)
@@ -172,6 +173,10 @@ def test_k_nearest_against_numpy(seed):
         periods = np.array([side if rng.random() < 0.6 else 0.0, side if rng.random() < 0.5 else 0.0,
                             side if rng.random() < 0.6 else 0.0])
         p = rng.uniform(0, side, (n, 3))
+        if trial % 3 == 2:
+            # a dense core and a sparse halo, as a spreading puff: the grid widens for the core
+            core = rng.random(n) < 0.8
+            p[core] = np.clip(0.5 * side + rng.normal(0.0, 0.02 * side, (int(core.sum()), 3)), 0.0, side * 0.999)
         k = int(rng.choice([1, 2, 6, 12]))
         cell = side * rng.uniform(0.05, 0.4)
         nbr, dist = k_nearest(p, k, periods, cell)
