@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from ..scenes import load_scene
-from .browser import PageProbe, ServedApp, chromium_executable, click, launch_chromium, pause
+from .browser import PageProbe, ServedApp, chromium_executable, click, launch_chromium, pause, press_play
 from .framework import SectionResult, load_average, subprocess_run, table
 
 TARGET_FPS = 30.0                  # view updates per second at 12,800 particles with collisions
@@ -60,7 +60,7 @@ def measure(page, probe: PageProbe, seconds: float = 4.0, log=print, latency_rep
     """Plot lag and control latencies on a running page (open it slow enough not to reach the end meanwhile)."""
     out = {}
     if probe.readout()["status"] != "running":
-        click(page, "Play")
+        press_play(page)
     probe.wait_readout(lambda r: r["status"] == "running" and r["t"] > 0, timeout=60)
     time.sleep(1.0)
     t0 = probe.now()
@@ -74,7 +74,7 @@ def measure(page, probe: PageProbe, seconds: float = 4.0, log=print, latency_rep
     handle = page.locator(".puff-w-azimuth .noUi-handle").first
     for k in range(latency_repeats):
         if probe.readout()["status"] != "running":      # the run reached its end: play starts it again
-            click(page, "Play")
+            press_play(page)
             probe.wait_readout(lambda r: r["status"] == "running", timeout=60, after=probe.last_input())
         current = probe.readout()["azimuth"]
         handle.focus()
@@ -91,7 +91,7 @@ def measure(page, probe: PageProbe, seconds: float = 4.0, log=print, latency_rep
         lat["colour by (click)"].append((r["at"] - probe.last_input()) / 1000.0)
         time.sleep(0.4)
         if probe.readout()["status"] != "running":      # ended meanwhile (a busy machine): no Pause to press
-            click(page, "Play")
+            press_play(page)
             probe.wait_readout(lambda r: r["status"] == "running", timeout=60, after=probe.last_input())
         click(page, "Pause")
         r = probe.wait_readout(lambda r: r["status"] == "paused", timeout=10, after=probe.last_input())
@@ -133,7 +133,7 @@ def view_rate(page, probe: PageProbe, seconds: float, settle: float = 1.0) -> di
     pictures, running_s, simulated = 0, 0.0, 0.0
     while running_s < seconds:
         if probe.readout()["status"] != "running":
-            click(page, "Play")
+            press_play(page)
         start = probe.wait_readout(lambda r: r["status"] == "running" and r["t"] > 0, timeout=120,
                                    after=probe.last_input())
         time.sleep(min(settle, 0.25 * seconds))

@@ -259,6 +259,20 @@ def click(page, label: str):
     page.get_by_role("button", name=label).click()
 
 
+def press_play(page) -> bool:
+    """Press Play unless the toggle says Pause (playing is on: the run is running or about to, as right after a
+    Reset of a playing page, whose readout is not "running" yet). Returns whether it pressed."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+    button = page.get_by_role("button", name="Play")
+    if not button.count():
+        return False
+    try:
+        button.click(timeout=2000)
+    except PlaywrightTimeout:           # it turned into Pause meanwhile
+        return False
+    return True
+
+
 def pause(page, probe: "PageProbe", timeout: float = 30.0) -> dict:
     """Bring the page to a stop and return the readout that shows it stopped.
 

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from .browser import PageProbe, ServedApp, chromium_executable, click, launch_chromium
+from .browser import PageProbe, ServedApp, chromium_executable, launch_chromium, press_play
 from .framework import SectionResult, load_average, table
 
 SOAK_S = 1800.0
@@ -87,8 +87,7 @@ def soak(seconds: float, baseline_at: float, log=print) -> dict:
                 next_sample += 10.0
             for page, probe, _errors in tabs:
                 r = probe.readout()
-                if r["status"] in ("finished", "paused"):
-                    click(page, "Play")
+                if r["status"] in ("finished", "paused") and press_play(page):
                     restarts += 1
                 messages += page_messages(page)
             time.sleep(1.0)
@@ -119,7 +118,7 @@ def stop_round(browser) -> dict:
             time.sleep(0.5)
             for page, probe, _errors in tabs:
                 if probe.readout()["status"] != "running":
-                    click(page, "Play")
+                    press_play(page)
             time.sleep(1.0)
         errors = [e for _, _, errs in tabs for e in errs]
         waits = close_and_time_stops(server, tabs)
