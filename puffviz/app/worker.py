@@ -229,6 +229,7 @@ class PuffWorker:
         self._running = False
         self._steps = 0
         self._latest = None
+        self._failures = 0          # failures so far: a picture asked for before the latest one is dropped
         self._seq = 0
         self._run_id = 0
         self.size = tuple(size)
@@ -356,10 +357,12 @@ class PuffWorker:
         if view_dirty or (self._shown_running is not None and self._shown_running != running):
             self._redraw = True
         if steps and not self._finished:
-            self._advance_to(min(self._end, self.puffs.time + steps * self.scene.params.sample_interval))
+            if not self._advance_to(min(self._end, self.puffs.time + steps * self.scene.params.sample_interval)):
+                return      # failed: the error's frame is the page's next (a picture now would replace it)
             self._redraw = True
         if running and not self._finished:
-            self._run_slice(speed)
+            if not self._run_slice(speed):
+                return
             due = self._redraw or self._finished or time.perf_counter() - self._last_publish >= FRAME_PERIOD * 0.95
             if due and (not self.canvas.busy or self._redraw or self._finished):
                 self._redraw = False
@@ -372,8 +375,9 @@ class PuffWorker:
         self._wake.wait(0.5)
 
     # -------------------------------------------------------------- simulating
-    def _run_slice(self, speed: float) -> None:
-        """Advance by one slice: as much as fits in SLICE_WALL, limited by slow motion's allowance."""
+    def _run_slice(self, speed: float) -> bool:
+        """Advance by one slice: as much as fits in SLICE_WALL, limited by slow motion's allowance. False: the step
+        failed (see :meth:`_advance_to`)."""
         now = time.perf_counter()
         full = speed * 1e3 >= MAX_SPEED
         if self._clock is None:
@@ -405,16 +409,19 @@ class PuffWorker:
                     self._wake.wait(min(FRAME_PERIOD, due_in))
                 else:
                     self.canvas.free.wait(FRAME_PERIOD)
-                return
+                return True
         dt = max(dt, MIN_STEP)
-        self._advance_to(min(self._end, t + dt))
+        if not self._advance_to(min(self._end, t + dt)):
+            return False
         if not full:
             self._credit -= self.puffs.time - t
+        return True
 
-    def _advance_to(self, target: float) -> None:
+    def _advance_to(self, target: float) -> bool:
+        """Advance the puffs to ``target`` (s). False: the step failed, and the page has the error's frame."""
         now = self.puffs.time
         if target <= now:
-            return
+            return True
         kind = self._gil_kind
         holds = _HOLDS_GIL.get(kind, True)      # until measured: take turns (always correct, at worst slower)
         cost = self._cost
@@ -437,7 +444,7 @@ class PuffWorker:
                 wall = time.perf_counter() - t0
         except Exception as err:  # noqa: BLE001 - any failure of a step goes to the page
             self._fail("the simulation step failed", err)
-            return
+            return False
         self._since_publish += wall
         if self._cost is None:
             self._cost = SliceCost()
@@ -447,11 +454,13 @@ class PuffWorker:
             with self._lock:
                 self._running = False
         time.sleep(0)
+        return True
 
     def _fail(self, what: str, err: BaseException) -> None:
         detail = "".join(traceback.format_exception_only(type(err), err)).strip()
         self._error = f"{what}: {detail}"
         with self._lock:
+            self._failures += 1
             self._running = False
             self._seq += 1
             frame = Frame(seq=self._seq, run_id=self._run_id, jpeg=None, time=math.nan, end_time=self._end,
@@ -556,6 +565,7 @@ class PuffWorker:
             view.set_camera(azimuth=cfg.azimuth, elevation=cfg.elevation, zoom=cfg.zoom, follow=cfg.follow)
 
         run_id = self._run_id
+        failures = self._failures
         end = self._end
         sim_s = self._since_publish
         self._since_publish = 0.0
@@ -567,6 +577,8 @@ class PuffWorker:
             with self._lock:
                 if run_id != self._run_id:
                     return          # a picture of a run that has since been replaced
+                if failures != self._failures:
+                    return          # asked for before a failure: the error's frame stands (the page must see it)
                 self._seq += 1
                 seq = self._seq
             frame = Frame(seq=seq, run_id=run_id, jpeg=jpeg, time=float(snapshots[0].time), end_time=end,
