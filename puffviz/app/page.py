@@ -43,6 +43,7 @@ from .plots import GasPlots
 from .worker import (COMPARE_CHOICES, DEFAULT_SCENE, MAX_SPEED, RATE_WINDOW, VIEW_SIZE, Frame, PuffWorker, RunConfig,
                      ViewConfig)
 
+TAB_GONE_MS = 300               # a session without its tab's connection this long: the tab has closed
 PULL_PERIOD_MS = 10            # the page takes the latest frame this often (three times the frame rate)
 PLOT_PERIOD = 0.25             # s: the plots follow the picture at most this often while running (and at every
                                # pause, end and new run): a plot redraw costs the browser more than a picture
@@ -128,6 +129,8 @@ class PuffApp(pn.viewable.Viewer):
         self._readout_said = None
         self._progress_text = None
         self._callback = None
+        self._doc = None                # the served document (its session tells whether the tab is still there)
+        self._connected = False         # whether the tab's connection has been seen
         self._closed = False
         self._served = bool(pn.state.served)     # (inspects the call stack: slow, asked once)
         self.frames_shown = 0
@@ -310,16 +313,11 @@ class PuffApp(pn.viewable.Viewer):
             return      # plain Python (no server, no notebook): the caller refreshes by hand
         self._callback = pn.state.add_periodic_callback(self.refresh, period=PULL_PERIOD_MS)
         self._callback.log = False
-        doc = pn.state.curdoc
+        self._doc = pn.state.curdoc
         try:
             pn.state.on_session_destroyed(self.close)
         except Exception:  # noqa: BLE001 - a notebook has no session to destroy; close() stops it by hand
             pass
-        if doc is not None and self._served:
-            # the tab's connection is gone: stop at once. (Bokeh discards the session itself a little later, but only
-            # when no callback of it is waiting for the document, which a page refreshed every few ms rarely is.)
-            from bokeh.events import ConnectionLost
-            doc.on_event(ConnectionLost, self.close)
 
     # -------------------------------------------------------------- messages
     def message(self, text: str, kind: str = "danger") -> None:
@@ -337,9 +335,27 @@ class PuffApp(pn.viewable.Viewer):
             self.alert.object = ""
 
     # -------------------------------------------------------------- refresh (the session's event loop)
+    def _tab_gone(self) -> bool:
+        """Whether the tab of this page has closed: its session had a connection and has had none for TAB_GONE_MS.
+
+        Bokeh discards such a session itself, but only at a moment when no callback of it waits for the document,
+        which a page refreshed every PULL_PERIOD_MS on a busy server rarely is: the worker of a closed tab ran on for
+        seconds. A session that has not connected yet (the page still loading) is not gone."""
+        context = getattr(self._doc, "session_context", None)
+        session = getattr(context, "session", None)
+        if session is None:
+            return False
+        if session.connection_count > 0:
+            self._connected = True
+            return False
+        return self._connected and session.milliseconds_since_last_unsubscribe >= TAB_GONE_MS
+
     def refresh(self) -> Frame | None:
         """Put the worker's latest frame on the page: the picture and readouts, and (at most every PLOT_PERIOD while
         running, and at once at a pause, the end or a new run) the new plot data, in one message."""
+        if self._served and self._tab_gone():
+            self.close()
+            return None
         frame = self.worker.take()
         if frame is None:
             return None
