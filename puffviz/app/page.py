@@ -25,6 +25,7 @@ the worker reads before its next frame. Closing the tab stops the worker (``pn.s
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 import weakref
@@ -42,6 +43,8 @@ from .plots import Plots
 from .plots import GasPlots
 from .worker import (COMPARE_CHOICES, DEFAULT_SCENE, MAX_SPEED, RATE_WINDOW, VIEW_SIZE, Frame, PuffWorker, RunConfig,
                      ViewConfig)
+
+log = logging.getLogger("puffviz.app")
 
 TAB_GONE_MS = 300               # a session without its tab's connection this long: the tab has closed
 PULL_PERIOD_MS = 10            # the page takes the latest frame this often (three times the frame rate)
@@ -353,7 +356,8 @@ class PuffApp(pn.viewable.Viewer):
     def refresh(self) -> Frame | None:
         """Put the worker's latest frame on the page: the picture and readouts, and (at most every PLOT_PERIOD while
         running, and at once at a pause, the end or a new run) the new plot data, in one message."""
-        if self._served and self._tab_gone():
+        if self._doc is not None and self._tab_gone():
+            log.info("session tab gone at %.3f (wall clock)", time.time())
             self.close()
             return None
         frame = self.worker.take()
