@@ -135,7 +135,6 @@ class PuffApp(pn.viewable.Viewer):
         self._doc = None                # the served document (its session tells whether the tab is still there)
         self._connected = False         # whether the tab's connection has been seen
         self._closed = False
-        self._served = bool(pn.state.served)     # (inspects the call stack: slow, asked once)
         self.frames_shown = 0
         self.last_error = None
         self.worker = PuffWorker(self.run_config(), self.view_config(), self.speed / MS)
@@ -338,14 +337,17 @@ class PuffApp(pn.viewable.Viewer):
             self.alert.object = ""
 
     # -------------------------------------------------------------- refresh (the session's event loop)
+    def _session(self):
+        """The server's session of this page (bokeh's ServerSession), or None (a notebook, or plain Python)."""
+        return getattr(getattr(self._doc, "session_context", None), "session", None)
+
     def _tab_gone(self) -> bool:
         """Whether the tab of this page has closed: its session had a connection and has had none for TAB_GONE_MS.
 
         Bokeh discards such a session itself, but only at a moment when no callback of it waits for the document,
         which a page refreshed every PULL_PERIOD_MS on a busy server rarely is: the worker of a closed tab ran on for
         seconds. A session that has not connected yet (the page still loading) is not gone."""
-        context = getattr(self._doc, "session_context", None)
-        session = getattr(context, "session", None)
+        session = self._session()
         if session is None:
             return False
         if session.connection_count > 0:
@@ -399,7 +401,7 @@ class PuffApp(pn.viewable.Viewer):
                 self.readout.object = self._readout_html(frame)
             if self.playing and frame.finished:
                 self.playing = False
-        if not self._served and plots_due:
+        if plots_due and self._session() is None:      # a notebook's page (a served one sends its changes)
             try:
                 pn.io.push_notebook(*self.plot_row.objects)
             except Exception:  # noqa: BLE001 - not displayed in a notebook
