@@ -2,9 +2,12 @@
 
 On a fresh machine numba compiles the engine's kernels on first use (tens of seconds with collisions); later starts
 load them from numba's on-disk cache in a fraction of a second. :func:`start` (called when the server starts, by
-``puffviz app`` and by ``apps/puff.py``) compiles them in two child processes at once, one for runs without
-collisions and one for runs with them, so that the two use both cores and the server's own thread keeps serving
-pages meanwhile (a compile in the server process would hold the GIL for long stretches). Each child reports every
+``puffviz app`` and by ``apps/puff.py``) compiles them in child processes, so that the server's own thread keeps
+serving pages meanwhile (a compile in the server process would hold the GIL for long stretches): first one for runs
+without collisions, then one for runs with them. One after the other, because the second needs every kernel of the
+first (it loads them from the cache the first has just written instead of compiling them again), and the first is
+the shorter wait: side by side, the two compiled the shared kernels twice and each took the other's core, so that a
+page without collisions played after 27 s instead of about 12, and one with collisions after 59 s. Each child reports every
 kernel it compiles; :func:`status` gives the page what to show ("first start only": what is being waited for, how
 many kernels are done, how long it has taken), and :func:`wait` lets a session's worker wait for the kernels its
 run needs, after which building the run loads them from the cache.
@@ -29,19 +32,29 @@ _LOCK = threading.Lock()
 _STATE = {}                            # job -> dict(state, compiled, started, finished, error)
 _PROCS = {}
 _DONE = {job: threading.Event() for job in JOBS}
+_STOPPING = threading.Event()          # no further child is started
 
 
 def start(jobs=JOBS, env: dict | None = None) -> None:
-    """Start the children that compile the kernels of ``jobs`` (once per process; later calls do nothing).
-    ``env``: extra environment variables of the children (e.g. another ``NUMBA_CACHE_DIR``)."""
+    """Start compiling the kernels of ``jobs``, one child after the other in the order of JOBS (once per process;
+    later calls do nothing). ``env``: extra environment variables of the children (e.g. another
+    ``NUMBA_CACHE_DIR``)."""
     with _LOCK:
-        for job in jobs:
-            if job in _STATE:
-                continue
+        new = [job for job in JOBS if job in jobs and job not in _STATE]
+        for job in new:
             _STATE[job] = dict(state="starting", compiled=[], started=time.monotonic(), finished=None, error=None)
             _DONE[job].clear()
-            threading.Thread(target=_run_child, args=(job, dict(env or {})), name=f"puffviz-warmup-{job}",
-                             daemon=True).start()
+    if new:
+        threading.Thread(target=_run_children, args=(new, dict(env or {})), name="puffviz-warmup",
+                         daemon=True).start()
+
+
+def _run_children(jobs, extra_env: dict) -> None:
+    for job in jobs:
+        if _STOPPING.is_set():
+            _finish(job, "not compiled: the server is stopping")
+            continue
+        _run_child(job, extra_env)
 
 
 def reset() -> None:
@@ -53,6 +66,7 @@ def reset() -> None:
         _DONE[job].wait(10)
     with _LOCK:
         _STATE.clear()
+    _STOPPING.clear()
 
 
 def _run_child(job: str, extra_env: dict) -> None:
@@ -145,7 +159,10 @@ def describe(jobs) -> str | None:
         s = st[job]
         if s["state"] not in ("starting", "compiling"):
             continue
-        parts.append(f"{JOB_TITLES[job]}: {s['compiled']} kernels compiled so far, {s['seconds']:.0f} s")
+        if s["state"] == "starting" and s["compiled"] == 0:
+            parts.append(f"{JOB_TITLES[job]}: next")
+        else:
+            parts.append(f"{JOB_TITLES[job]}: {s['compiled']} kernels compiled so far, {s['seconds']:.0f} s")
     if not parts:
         return None
     return ("**First start only:** numba is compiling the engine's kernels (later starts load them from its cache); "
@@ -153,7 +170,8 @@ def describe(jobs) -> str | None:
 
 
 def stop_children() -> None:
-    """End the compiling children (the server is stopping)."""
+    """End the compiling children and start no more (the server is stopping)."""
+    _STOPPING.set()
     with _LOCK:
         procs = list(_PROCS.values())
     for p in procs:
