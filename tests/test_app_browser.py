@@ -192,8 +192,9 @@ def test_url_sets_the_run_and_follows_the_controls(server, browser):
     message = page.get_by_text("URL parameter particles='lots'")
     message.wait_for(state="visible", timeout=20000)
     assert page.locator(".puff-alert").count() == 1
-    assert probe.readout()["status"] == "paused"
-    assert probe.readout()["labels"] == ["without collisions", "with collisions"]
+    # (the page says "preparing" while the server's background compile children load the kernels)
+    r = probe.wait_readout(lambda r: r["status"] == "paused", timeout=60)
+    assert r["labels"] == ["without collisions", "with collisions"]
     (app,) = [a for a in live_apps() if a.seed == 5 and a.compare]
     assert app.particles == 1000            # the classroom scene's own count: 'lots' was refused
     box = page.locator(".puff-w-seed input").first

@@ -14,7 +14,8 @@ import pytest
 pytest.importorskip("panel")
 pytest.importorskip("playwright")
 
-from puffviz.bench.browser import PageProbe, ServedApp, chromium_executable, free_port, launch_chromium  # noqa: E402
+from puffviz.bench.browser import (PageProbe, ServedApp, chromium_executable, free_port, launch_chromium,  # noqa: E402
+                                   press_play)
 
 pytestmark = pytest.mark.skipif(chromium_executable() is None, reason="Chromium is not installed")
 
@@ -93,7 +94,7 @@ def test_sigterm_stops_cleanly_after_concurrent_restarts(browser):
             time.sleep(0.4)
             for p, probe in pages:
                 if probe.readout()["status"] != "running":
-                    p.get_by_role("button", name="Play").click()
+                    press_play(p)       # (a page reset while playing shows Pause already: nothing to press)
             time.sleep(0.8)
         for p, probe in pages:
             assert probe.readout()["seq"] > 3

@@ -72,10 +72,28 @@ def page():
     app = app_from_url(location.query_params if location is not None else {})
     if location is not None:
         location.sync(app, URL_PARAMETERS, on_error=lambda refused: None)   # refused values were named above
-        # the browser reports its own address once the page has loaded: then write the values in use over it, so
-        # that a refused value does not stay in the address bar
+
+        def correct_address(*_):
+            # a refused value must not stay in the address bar: the browser reports its own address (the search
+            # string) once the page has loaded, sometimes after the page's onload; whenever it does, the values in
+            # use are written over any that differ (which changes the search once more, to values that agree)
+            want = url_query(app)
+            have = location.query_params
+            if any(key in have and _differs(have[key], value) for key, value in want.items()):
+                location.update_query(**want)
+
+        location.param.watch(correct_address, "search")
         pn.state.onload(lambda: location.update_query(**url_query(app)))
     return app.page()
+
+
+def _differs(parsed, written: str) -> bool:
+    """Whether a query value as Panel parsed it differs from one as :func:`url_query` writes it."""
+    try:
+        value = json.loads(written)
+    except ValueError:
+        value = written
+    return parsed != value
 
 
 def url_query(app: PuffApp) -> dict:
