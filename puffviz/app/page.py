@@ -20,7 +20,9 @@ same plots (dashed: without, solid: with).
 The page and its worker (:mod:`.worker`): a periodic callback on the session's event loop (:meth:`PuffApp.refresh`)
 takes the worker's latest frame and puts the picture, the readouts and the new statistics rows on the page in one
 message. Controls are parameters with bounds (so a widget cannot hold an impossible value) and only set values that
-the worker reads before its next frame. Closing the tab stops the worker (``pn.state.on_session_destroyed``).
+the worker reads before its next frame. Closing the tab stops the worker within TAB_GONE_MS: each refresh reads the
+session's connection count (:meth:`PuffApp._tab_gone`); ``pn.state.on_session_destroyed`` stops it too, when Bokeh
+discards the session.
 """
 
 from __future__ import annotations
