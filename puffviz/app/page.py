@@ -360,7 +360,7 @@ class PuffApp(pn.viewable.Viewer):
     def refresh(self) -> Frame | None:
         """Put the worker's latest frame on the page: the picture and readouts, and (at most every PLOT_PERIOD while
         running, and at once at a pause, the end or a new run) the new plot data, in one message."""
-        if self._doc is not None and self._tab_gone():
+        if self._tab_gone():
             log.info("session tab gone at %.3f (wall clock)", time.time())
             self.close()
             return None

@@ -6,11 +6,11 @@ load them from numba's on-disk cache in a fraction of a second. :func:`start` (c
 serving pages meanwhile (a compile in the server process would hold the GIL for long stretches): first one for runs
 without collisions, then one for runs with them. One after the other, because the second needs every kernel of the
 first (it loads them from the cache the first has just written instead of compiling them again), and the first is
-the shorter wait: side by side, the two compiled the shared kernels twice and each took the other's core, so that a
-page without collisions played after 27 s instead of about 12, and one with collisions after 59 s. Each child reports every
-kernel it compiles; :func:`status` gives the page what to show ("first start only": what is being waited for, how
-many kernels are done, how long it has taken), and :func:`wait` lets a session's worker wait for the kernels its
-run needs, after which building the run loads them from the cache.
+the shorter wait: side by side, the two compiled the shared kernels twice and took each other's core (on a fresh
+2-core machine a page played after 26.8 s without collisions and 59.3 s with them; one after the other, 18.3 s and
+54.5 s). Each child reports every kernel it compiles; :func:`status` gives the page what to show ("first start
+only": what is being waited for, how many kernels are done, how long it has taken), and :func:`wait` lets a
+session's worker wait for the kernels its run needs, after which building the run loads them from the cache.
 
 A child that fails (or cannot start) is reported as failed and the session builds its run itself, compiling in
 its own thread as before: slower, never wrong.
