@@ -14,6 +14,8 @@ each step:
    start (the paper's eq. 3, c = x0 + u_p t): the smaller root of |Dx + Du h| = sigma while approaching;
 4. pairs that overlap at t_n are contacts a step missed: counted ("missed_overlaps", and the deepest overlap relative
    to sigma), never resolved silently; one that is approaching collides at t_n and is counted as a collision too.
+   Overlaps are seen at step starts only: a pair that a rule leaves out (k nearest, a short radius), passes through
+   within one step and has separated by the next start is missed without a count ("reach" leaves none out).
 
 Then the events of the step, the detected contacts and the particles' own events (eddy changes, drag refreshes), are
 processed in time order from one queue: the earliest detected contact is resolved first (both particles moved to

@@ -43,12 +43,13 @@ about 0.1 % for a factor 2 in A). The fit uses this:
    numbers, on the fitting seeds and on as many fresh seeds (an out-of-sample check of the same constants).
 The statistical error of the model's <X²> (var/N over the independent particles) is reported per point.
 
-What the runs show (see the record's "fit" and "checks"): the model's <X²>(t) has a kink about every eddy lifetime,
-because the whole puff meets its first eddy at t = 0 and, with a deterministic lifetime T_I(y) and a small vertical
-spread, the particles' eddy changes stay nearly in step; the misfit therefore oscillates with y_ref (at fixed n,
-xi0) between about 9 % and 27 % with a period of about one eddy lifetime. The best fits sit at the lower bound
-n = 1.0: the data grow faster than linearly at late times, which a decaying u'² T_L (n > 1) cannot follow (fits with
-n < 1, outside the bounds, reach about 5 %).
+What the runs show (see the record's "fit" and "checks"): with the default stationary eddy start
+(Params.eddy_start) the RMS misfit is 14 % over the nine points, worst at the first (25 ms, the model 30 % low),
+then 20 % and 13 % high at 56 and 95 ms, within 5 % from 126 to 275 ms and 8-15 % low at the last two. The fit sits
+at the lower bound n = 1.0: the data grow faster than linearly at late times, which a decaying u'² T_L (n > 1)
+cannot follow. With the synchronised start the whole puff
+changes eddies nearly in step (deterministic lifetimes, a small vertical spread), so the model's <X²>(t) has a kink
+about every eddy lifetime and the misfit oscillates with y_ref between about 9 % and 27 %.
 """
 
 from __future__ import annotations

@@ -58,9 +58,11 @@ Limits:
   (R11 starts with zero slope: u is differentiable): measured max |R11 - e^(-dt/tau)| = 0.29-0.33 T/tau for
   T/tau = 0.3 down to 0.001.
 
-The engine's synchronised eddies (how to compare)
--------------------------------------------------
-In the engine every particle meets its first eddy at t = 0. With a fixed lifetime (homogeneous turbulence, no
+Synchronised eddies (Params.eddy_start = "synchronised"; how to compare)
+-------------------------------------------------------------------------
+By default (eddy_start = "stationary") each particle's first eddy has a uniform fraction of its life left, as in an
+equilibrium renewal process, so the phases are uniform from the start and the engine's R11 is the phase average
+r11_model. With the synchronised start every particle meets its first eddy at t = 0. With a fixed lifetime (homogeneous turbulence, no
 crossing limit, as in hollow glass, which never meets the crossing limit) all particles then change eddies at the
 same instants t = j T, so at a station every particle has the same phase phi = t_s mod T: the engine measures
 C(dt | phi) / C(0 | phi) for that one phi, not the phase average. :func:`r11_at_phase` gives that conditional form

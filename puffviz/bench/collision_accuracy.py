@@ -3,7 +3,8 @@
 For copper and corn pollen (the scenes ``copper`` and ``corn-pollen``, 12,800 particles, to their end time), the
 exact engine (``collision_detection = "exact"``) is the reference. The stepped detection (the paper's method,
 engine/stepped.py) runs at the steps 0.03, 0.1, 0.3, 1 and 3 ms with the default neighbour rule, and with each
-neighbour rule (k = 1, 2, 6, 12 nearest; within 1.1 sigma and 2 sigma; "reach", sigma + v_max dt) at one step,
+neighbour rule (k = 1, 2, 6, 12 nearest; within 1.1 sigma and 2 sigma; "reach", sigma + v_max dt
+with each particle's own speed relative to the puff's mean: r_i + r_j + (s_i + s_j) dt) at one step,
 0.3 ms (RULE_STEP_S: three times the Params default of 0.1 ms, at which the k-nearest rules would take
 3 to 15 minutes each on the project's 2-core machine: 54-298 s at 0.3 ms). Each run is measured against the exact one:
 

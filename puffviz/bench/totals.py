@@ -99,7 +99,7 @@ def paper_variants(quick: bool) -> list:
          {"eddy_start": "synchronised", "drag_refresh": "eddies-and-collisions"}),
         ("(d) the paper's other choices", "smooth spheres (beta = -1)", {"tangential_restitution": -1.0}),
         ("(d) the paper's other choices", "half the volume fraction", {"volume_fraction": 0.00445}),
-        ("(a) stepped", "step 3 ms, k1 (the pilot's nearest only)",
+        ("(a) stepped", "step 3 ms, k1 (each particle's nearest only)",
          {"collision_detection": "stepped", "collision_step": 3e-3, "collision_neighbours": "k1"}),
     ]
 

@@ -132,9 +132,9 @@ def test_terminal_velocity_of_the_four_particles(snyder_lumley_particles, termin
 
     Compares against: the force balance solved with brentq (tests/conftest.py), both for engine.terminal_velocity
     and for the long-time velocity of simulated particles (f refreshed every 1 ms, run for > 15 tau_St, so the
-    remaining transient is below e^-15 ≈ 3e-7). Tolerance 0.5 % (the issue's requirement); measured agreement is at
-    round-off. The issue quotes "about 1.65, 19.6, 44.3, 48.4 cm/s"; those came from slightly different constants,
-    so they are only checked to 1 %.
+    remaining transient is below e^-15 ≈ 3e-7). Tolerance 0.5 % (the accuracy the drag model promises); measured agreement is
+    at round-off. The rounded speeds "about 1.65, 19.6, 44.3, 48.4 cm/s" came from slightly different constants, so
+    they are only checked to 1 %.
     """
     names = list(snyder_lumley_particles)
     d = np.array([snyder_lumley_particles[n][0] for n in names])
