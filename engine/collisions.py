@@ -837,8 +837,11 @@ class Collider:
     """The Python side of the collision engine: counters, the collision log, the block loop."""
 
     def __init__(self, sim):
-        self.sim = sim
+        # only what it needs of the simulation, not the simulation itself: a reference back to it would make a cycle
+        # (sim._collider -> collider -> sim), freed only by the cyclic garbage collector's rare full collections,
+        # so that a process building simulation after simulation (the app) kept the arrays of old ones for minutes
         n = sim.n_particles
+        self.block_cap = float(sim.params.collision_block)   # s, Params.collision_block
         self.workspace = new_workspace(n)
         self.block = new_block()
         self.block_in_progress = False
@@ -859,7 +862,7 @@ class Collider:
         shorter above PAIRS_HIGH, never above Params.collision_block.
         """
         n = state.F.shape[0]
-        cap = self.sim.params.collision_block
+        cap = self.block_cap
         while True:
             if self.block_in_progress:
                 (self.block, self.log_t, self.log_i, self.log_j, self.n_log, k, t,

@@ -355,7 +355,7 @@ class SteppedCollider:
     """The Python side of stepped detection (same interface as engine.collisions.Collider)."""
 
     def __init__(self, sim):
-        self.sim = sim
+        # no reference back to the simulation (see engine.collisions.Collider: it would make a reference cycle)
         n = sim.n_particles
         p = sim.params
         self.step = float(p.collision_step)
