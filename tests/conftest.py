@@ -4,8 +4,15 @@ Nothing here calls the engine: these are the reference values the tests compare 
 """
 
 import math
+import os
 import sys
 from pathlib import Path
+
+# at least two numba threads, even on a one-core machine or with NUMBA_NUM_THREADS=1 (the threads then share a core),
+# so that the tests comparing one thread with several always run; numba reads this when it is first imported, which
+# is after this file (nothing above imports it)
+if int(os.environ.get("NUMBA_NUM_THREADS") or os.cpu_count() or 1) < 2:
+    os.environ["NUMBA_NUM_THREADS"] = "2"
 
 # tests/engine/ mirrors the engine package and has no __init__.py, and pytest puts tests/ at the front of sys.path
 # for this conftest: a bare ``import engine`` would then find tests/engine as a namespace package before an

@@ -155,8 +155,7 @@ def test_result_does_not_depend_on_the_number_of_threads():
     import numba
 
     most = numba.config.NUMBA_NUM_THREADS
-    if most < 2:
-        pytest.skip("only one numba thread available")
+    assert most >= 2, "tests/conftest.py asks numba for at least two threads"
     params = decaying_params(sample_interval=5e-3)
     results = []
     for threads in (1, most):
@@ -189,8 +188,7 @@ def test_collisions_do_not_depend_on_the_number_of_threads():
     import numba
 
     most = numba.config.NUMBA_NUM_THREADS
-    if most < 2:
-        pytest.skip("only one numba thread available")
+    assert most >= 2, "tests/conftest.py asks numba for at least two threads"
     d = 87e-6
     spacing = 1.1 * d
     g = np.stack(np.meshgrid(np.arange(25), np.arange(25), np.arange(25), indexing="ij"), -1).reshape(-1, 3)
