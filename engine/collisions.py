@@ -12,17 +12,21 @@ time, the sample is taken, and the block goes on):
    |c_j - c_i| <= r_i + r_j + sigma_ij (minimum image). Any pair that can touch in the block is a candidate.
 4. Predict the first contact in [t0, t1) of every candidate pair (engine/contact.py: in closed form where the relative
    motion is straight, by a safe root search where it is curved) whose straight relative path comes within sigma
-   plus the two curvature bounds (the others cannot touch before one of them changes path, and that event
-   re-predicts them); queue those found and the particles' own events (eddy changes, drag refreshes) before t1 in
-   one event queue keyed by time (engine/calendar.py).
+   plus a bound on its curvature: the sum of the two paths' bounds, or where that does not rule the pair out, the
+   bound of the relative path itself, far smaller for neighbours that see the same fluid velocity with nearly the
+   same slip (coherent eddies). The others cannot touch before one of them changes path, and that event
+   re-predicts them. Queue the contacts found and the particles' own events (eddy changes, drag refreshes) before
+   t1 in one event queue keyed by time (engine/calendar.py).
 5. Pop events in time order; an event is valid only if the trajectory versions (stamps) it was predicted from are
    unchanged. A collision applies the impulse; an own event draws the new eddy or refreshes the drag. Then only the
-   particles it touched are re-predicted against their candidates. If a new trajectory could leave its ball, the
-   ball grows and the particle's candidates are searched again, so no pair can be missed.
+   particles it touched are re-predicted against their candidates. If a new trajectory could leave its ball (the
+   bound is the triangle that holds the rest of the path, :func:`ball_need`), the ball grows and the particle's
+   candidates are searched again, so no pair can be missed.
 
 Events at exactly t1 belong to the next block. The length of the next block follows from the work of the last one
 (counted, not timed, so that a run does not depend on the machine): longer while blocks find few candidate pairs,
-shorter when they find many.
+shorter when they find many. A block in which a quarter of the balls had to be replaced ends at once (the next one
+starts from the state there): its balls no longer describe the paths.
 """
 
 from __future__ import annotations
@@ -52,14 +56,15 @@ SWEEP_CHUNKS = 16   # fixed row chunks of the pair sweep (the same pairs in the 
 
 # counters
 (C_COLLISIONS, C_OWN, C_PREDICTIONS, C_ITERATIONS, C_ROOT_FAILURES, C_REQUERIES, C_BLOCKS, C_SKIPPED, C_PAIRS,
- C_EXCLUDED, C_PRESSED, C_STALE) = range(12)
-N_COUNTERS = 12
+ C_EXCLUDED, C_PRESSED, C_STALE, C_CUT, C_REBUILT) = range(14)
+N_COUNTERS = 14
 COUNTER_NAMES = ("collisions", "own_events", "predictions", "root_iterations", "root_failures", "reserve_requeries",
                  "blocks", "non_approaching_contacts", "candidate_pairs", "excluded_without_prediction",
-                 "pressed_separations", "lapsed_events")
+                 "pressed_separations", "lapsed_events", "blocks_ended_early", "blocks_built_shorter")
 # pressed_separations counts collisions of pairs pressed together that left with the Params.contact_duration speed;
 # root_failures counts contact searches that stopped undecided after MAX_ITERATIONS steps and were resumed later;
-# lapsed_events counts queued events whose particles had changed path by the time they came up
+# lapsed_events counts queued events whose particles had changed path by the time they came up;
+# blocks_ended_early (CUT_FRACTION) and blocks_built_shorter (PAIRS_REBUILD) count the blocks' two safeguards
 
 KIND_COLLISION = 0
 KIND_OWN = 1
@@ -159,22 +164,30 @@ def _path_lag(F, i, h, ballistic):
 
 
 @nb.njit(cache=True, _nrt=False)
-def _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
+def ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
     """The radius that particle i's ball (centre cen[i] at t0, moving with W) needs to hold its current path
-    (re-based at t) until t1: with D = x(t) - c(t) and V = v(t) - W, the path is x(t) + V u + curvature, so its
-    distance from the centre is at most max(|D|, |D + V h|) + (curvature bound over h), h = t1 - t (|D + V u| is
-    convex in u: largest at an end)."""
+    (re-based at t) until t1. With D = x(t) - c(t), V = v(t) - W and C = a - v(t) (ballistic: the acceleration), the
+    path relative to the centre is D + V u + C L(u) for 0 <= u <= h = t1 - t, with L(u) = u - tau (1 - e^(-u/tau))
+    (ballistic u²/2) convex and L(0) = 0, so 0 <= L(u) <= (u/h) L(h): at each u the point lies between D + V u and
+    D + (V + C L(h)/h) u, and the whole path lies in the triangle D, D + V h, D + V h + C L(h). Its largest distance
+    from the centre is at a corner. (A path that only changed its drag or its eddy then keeps its ball, unless the
+    new curvature carries it out; the sum |D + V h| + |C| L(h) would not.)"""
     h = t1 - t
     dt0 = t - t0
+    lag = 0.5 * h * h if ballistic else _lag_factor(h, F[i, TAU])
     d2 = 0.0
     e2 = 0.0
+    f2 = 0.0
     for c in range(3):
         w = w0 if c == 0 else (w1 if c == 1 else w2)
         d = F[i, X0 + c] - cen[i, c] - w * dt0      # x0 is at time t (re-based)
         e = d + (F[i, V0 + c] - w) * h
+        curv = F[i, A + c] if ballistic else F[i, A + c] - F[i, V0 + c]
+        f = e + curv * lag
         d2 += d * d
         e2 += e * e
-    return math.sqrt(max(d2, e2)) + _path_lag(F, i, h, ballistic)
+        f2 += f * f
+    return math.sqrt(max(d2, max(e2, f2)))
 
 
 @nb.njit(cache=True, nogil=True, _nrt=False)
@@ -333,9 +346,37 @@ def _predict_into(F, I, P, i, j, t, t1, counters, ht, hd, hn):
 
 
 @nb.njit(cache=True, _nrt=False)
-def _excluded(p, vel, lag, i, j, periods, span, sigma):
+def relative_lag(F, vel, i, j, span, ballistic):
+    """An upper bound, over 0 <= s <= span, of how far the relative path x_j - x_i departs from its straight line
+    Dx(t0) + Dv(t0) s. Each path departs by C L(s; tau) with C = a - v(t0) and L(s; tau) = s - tau (1 - e^(-s/tau))
+    (>= 0, rising in s); so the pair departs by (C_j - C_i) L_j + C_i (L_j - L_i), and since |dL/dtau| =
+    1 - (1 + x) e^(-x) <= min(1, x²/2) with x = s/tau, |L_j - L_i| <= |tau_j - tau_i| min(1, (span/tau_min)²/2).
+    Ballistic: |a_j - a_i| span²/2. Small where the two see the same fluid velocity with nearly the same slip
+    (coherent eddies), where the sum of the two paths' own bounds is not."""
+    dc2 = 0.0
+    ci2 = 0.0
+    cj2 = 0.0
+    for c in range(3):
+        ci = F[i, A + c] - (0.0 if ballistic else vel[i, c])
+        cj = F[j, A + c] - (0.0 if ballistic else vel[j, c])
+        dc2 += (cj - ci) ** 2
+        ci2 += ci * ci
+        cj2 += cj * cj
+    if ballistic:
+        return 0.5 * math.sqrt(dc2) * span * span
+    ti = F[i, TAU]
+    tj = F[j, TAU]
+    x = span / min(ti, tj)
+    dl = abs(tj - ti) * min(1.0, 0.5 * x * x)
+    dc = math.sqrt(dc2)
+    return min(dc * _lag_factor(span, tj) + math.sqrt(ci2) * dl, dc * _lag_factor(span, ti) + math.sqrt(cj2) * dl)
+
+
+@nb.njit(cache=True, _nrt=False)
+def _excluded(F, p, vel, lag, i, j, periods, span, sigma, ballistic):
     """Whether pair (i, j) cannot touch in the block: its straight relative path Dx(t0) + Dv(t0) s stays further than
-    sigma + lag_i + lag_j (the bound on each path's curvature) over 0 <= s <= span."""
+    sigma plus a bound on its departure from that line over 0 <= s <= span: lag_i + lag_j (each path's own), or where
+    that does not rule the pair out, the tighter bound of the relative path (:func:`relative_lag`)."""
     d2 = 0.0
     dv2 = 0.0
     ddv = 0.0
@@ -353,6 +394,9 @@ def _excluded(p, vel, lag, i, j, periods, span, sigma):
         s = min(-ddv / dv2, span)
     closest2 = d2 + 2.0 * ddv * s + dv2 * s * s
     reach = 1.02 * (lag[i] + lag[j]) + sigma
+    if closest2 > 1.0000001 * reach * reach:
+        return True
+    reach = 1.02 * relative_lag(F, vel, i, j, span, ballistic) + sigma
     return closest2 > 1.0000001 * reach * reach
 
 
@@ -553,7 +597,7 @@ def predict_chunks(c_lo, c_hi, F, P, pi, pj, n_pairs, p, vel, lag, t0, t1, tc, i
             i = pi[q]
             j = pj[q]
             sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
-            if _excluded(p, vel, lag, i, j, periods, span, sigma):
+            if _excluded(F, p, vel, lag, i, j, periods, span, sigma, ballistic):
                 tc[q] = math.inf
                 its[q] = EXCLUDED
                 continue
@@ -604,7 +648,8 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     be continued later from where it stopped, so where the caller stops does not matter.
 
     Returns (Block, log arrays, log length, next sample index, time reached, status); status <= -3: particle
-    -3 - status met undefined turbulence.
+    -3 - status met undefined turbulence; status 1: the block ended early, at the time reached, because more than
+    CUT_FRACTION of its balls had been replaced (its end, blk.scal[1], is then that time).
     """
     ballistic = P[P_BALLISTIC] != 0.0
     periods = P[P_PERIODS:P_PERIODS + 3]
@@ -633,6 +678,7 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     n_used = ints[4]
     n_big = ints[5]
     e_cell = r_cell + 0.5 * d_max     # the largest ball extent the grid's cells are sized for
+    cut_after = max(CUT_MIN, int(CUT_FRACTION * F.shape[0]))
     status = 0
     touched = np.empty(2, np.int64)
     t_limit = min(t_end, t1)
@@ -716,7 +762,7 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
         # a new trajectory may travel further than the ball the candidates were found with
         for q in range(n_touched):
             i = touched[q]
-            need = _ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic)
+            need = ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic)
             if need > reserve[i]:
                 counters[C_REQUERIES] += 1
                 # a new ball for the rest of the block, around the middle of the straight part of the new path (as
@@ -813,6 +859,15 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
             t_own = min(F[i, T_EDDY], F[i, T_REFRESH])
             if t_own < t1:
                 hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), I[i, STAMP], np.int64(0))
+        if n_slots + n_big > cut_after:
+            # so many balls replaced that most paths have changed (a whole puff entering new eddies at once): the
+            # block ends here, and the next one is built for the new paths (its queue is predicted afresh from
+            # the state at t, so ending a block anywhere loses nothing)
+            scal[1] = t
+            t_limit = t
+            status = 1
+            counters[C_CUT] += 1
+            break
     scal[8] = r_fast
     ints[0] = hn
     ints[1] = ov_n
@@ -824,6 +879,12 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     return blk, log_t, log_i, log_j, n_log, k, t_limit, status
 
 
+# a block ends early once more than CUT_FRACTION of its particles (and at least CUT_MIN) needed a new ball: their
+# grown balls would find ever more partners for the rest of the block (coherent eddies, where a whole puff changes
+# eddy within a block: the first 50 ms of a coherent hollow-glass puff took 164 s without it, 8.6 s with it)
+CUT_FRACTION = 0.25
+CUT_MIN = 32
+
 # below these sizes the hand-off to other threads costs more than it saves (about 35 us a hand-off here)
 PARALLEL_PARTICLES = 8_000
 PARALLEL_PAIRS = 20_000
@@ -831,6 +892,13 @@ PARALLEL_PAIRS = 20_000
 # block length control: lengthen while the blocks find few candidate pairs per particle, shorten when many
 PAIRS_LOW = 0.3
 PAIRS_HIGH = 0.8
+# a block that finds more than PAIRS_REBUILD candidate pairs a particle is built again at half the length (down to
+# MIN_SPAN): after a long calm block the next may meet a puff spread over cells of different velocities, and its
+# events would each re-predict dozens of partners (that hollow-glass puff: 186 s without it). A lower threshold
+# (2) is faster there still (5.1 s) but also rebuilds blocks of independent-eddy scenes, whose runs then differ
+# from those without it at round-off; at 4 they are bit for bit the same.
+PAIRS_REBUILD = 4.0
+MIN_SPAN = 1e-6
 
 
 class Collider:
@@ -871,6 +939,8 @@ class Collider:
                                      t_end, dt)
                 if status < 0:
                     return k, -3 - status
+                if status == 1:
+                    self.frame = None    # the next block's balls move with the puff's velocity now
                 if t >= self.block.scal[1]:
                     self.block_in_progress = False
                     t = float(self.block.scal[1])
@@ -893,7 +963,7 @@ class Collider:
                 pairs_before = self.counters[C_PAIRS]
                 if self._build(state, phys, t, span):
                     break
-                span *= 0.5   # too long for the periodic box: the balls must stay well below a period
+                span *= 0.5   # too long for the periodic box (the balls must stay well below a period), or too dense
             per_particle = (self.counters[C_PAIRS] - pairs_before) / n
             if per_particle < PAIRS_LOW:
                 self.control[0] = min(span * 1.25, cap)
@@ -905,7 +975,8 @@ class Collider:
 
     def _build(self, state, phys, t, span):
         """Steps 1-4 of a block [t, t + span), the work split over threads where the puff is large enough to repay
-        the hand-offs (the chunks are fixed, so the block is the same either way). False: too long for the box."""
+        the hand-offs (the chunks are fixed, so the block is the same either way). False: too long for the box, or
+        more than PAIRS_REBUILD candidate pairs a particle (build a shorter one)."""
         F, I = state.F, state.I
         ws = self.workspace
         n = F.shape[0]
@@ -924,6 +995,13 @@ class Collider:
         run_chunks(sweep_chunks, SWEEP_CHUNKS, g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per, g.one,
                    g.periods, ws.row_lo, ws.sw_off, ws.sw_cap, blk.sw_i, blk.sw_j, ws.sw_count, threaded=threaded)
         blk = block_pairs(F, phys, ws, blk, self.counters)
+        if blk.ints[6] > PAIRS_REBUILD * n and span > MIN_SPAN:
+            # far too many candidates for one block: undo its counts, build a shorter one
+            self.counters[C_BLOCKS] -= 1
+            self.counters[C_PAIRS] -= blk.ints[6]
+            self.counters[C_REBUILT] += 1
+            self.block = blk
+            return False
         run_chunks(predict_chunks, NCHUNK, F, phys, blk.pi, blk.pj, blk.ints[6], ws.p, ws.vel, ws.lag, t, t + span,
                    blk.tc, blk.its, threaded=blk.ints[6] >= PARALLEL_PAIRS)
         self.block = block_queue(F, I, ws, blk, self.counters)

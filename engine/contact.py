@@ -2,8 +2,15 @@
 
 Contact time. With Dx(t) = x_j(t) - x_i(t) (minimum periodic image) and sigma = r_i + r_j, the overlap function
 f(t) = |Dx|² - sigma² has f'' = 2 (|Dv|² + Dx . Da), and over a window every term is bounded: each particle's
-velocity is a + b e^(-s/tau), so |Dv| <= |Da_term| + |b_i| E_i + |b_j| E_j and |Da| <= |b_i| E_i/tau_i + |b_j| E_j/tau_j
-with E the decay factor at the window's start. From any time t with f > 0, the quadratic lower bound
+velocity is a + B e^(-h/tau), B its slip v - a at the window's start and h the time since, so with Dc = a_j - a_i
+(the terminal velocities' difference) |Dv| <= |Dc| + |B_i| + |B_j| and |Da| <= |B_i|/tau_i + |B_j|/tau_j. Two
+particles that see the same fluid velocity and met it together (coherent eddies) have nearly equal slips, and then
+the bounds of the relative motion itself are far tighter: writing B_j e_j - B_i e_i = (B_j - B_i) e_j + B_i (e_j - e_i)
+with e = e^(-h/tau), and since |e_j - e_i| <= min(1, |ln(tau_j/tau_i)|/e) and |e_j/tau_j - e_i/tau_i| <=
+|1/tau_j - 1/tau_i| for every h >= 0 (the derivatives in tau are at most 1/(e tau) and 1/tau²),
+|Dv| <= |Dc| + |B_j - B_i| + |B_i| min(1, |ln(tau_j/tau_i)|/e) and |Da| <= |B_j - B_i|/tau_j + |B_i| |1/tau_j - 1/tau_i|
+(or the same with i and j exchanged). For pairs that see the same fluid velocity (one cell of coherent eddies) the
+search takes the smaller of the two bounds of each; other pairs keep the first (their slips are unrelated). From any time t with f > 0, the quadratic lower bound
 f + f' h - F2 h²/2 (F2 = 2 max|Dx| max|Da| >= -f'', since |Dv|² >= 0) has its first root at h* = (f' + sqrt(f'² + 2 F2 f)) / F2, and f has no root before t + h*
 (Bannerman, Strobl, Formella & Poeschel 2014, "Stable algorithm for event detection in event-driven particle
 dynamics"). Stepping by h* (with the bound re-evaluated at each step) therefore cannot skip an earlier root;
@@ -22,7 +29,8 @@ import math
 
 import numba as nb
 
-from .layout import A, DIAMETER, MASS, OMEGA, P_BETA, P_INELASTIC, P_PERIODS, P_RESTITUTION, P_ROTATION, T0, TAU, V0, X0
+from .layout import (A, DIAMETER, MASS, OMEGA, P_BETA, P_INELASTIC, P_PERIODS, P_RESTITUTION, P_ROTATION, T0, TAU, UF,
+                     V0, X0)
 from .motion import path_weights
 from .neighbours import minimum_image
 
@@ -35,11 +43,12 @@ MAX_ITERATIONS = 100000
 
 @nb.njit(cache=True, _nrt=False)
 def pair_state(F, i, j, t, ballistic, lateral_period, vertical_period):
-    """Pieces of the overlap function of pair (i, j) at time t: (|Dx|², Dx.Dv, |Dv|², |Da|², |b_i|², |b_j|², E_i, E_j).
+    """Pieces of the overlap function of pair (i, j) at time t:
+    (|Dx|², Dx.Dv, |Dv|², |Da|², |b_i|², |b_j|², E_i, E_j, |B_j - B_i|²).
 
     Dx = x_j - x_i (minimum image), Dv = v_j - v_i; relaxation: Da the difference of the terminal velocities, b the
-    initial slips v0 - a and E the decay factors e^(-s/tau) at t; ballistic: Da the difference of the accelerations,
-    b = 0, E = 1. F: the state table (engine/layout.py).
+    initial slips v0 - a, E the decay factors e^(-s/tau) at t and B = b E the slips at t; ballistic: Da the difference
+    of the accelerations, b = 0, E = 1, B = 0. F: the state table (engine/layout.py).
     """
     wai, wbi, wci, wdi = path_weights(t - F[i, T0], F[i, TAU], ballistic)
     waj, wbj, wcj, wdj = path_weights(t - F[j, T0], F[j, TAU], ballistic)
@@ -49,6 +58,7 @@ def pair_state(F, i, j, t, ballistic, lateral_period, vertical_period):
     da2 = 0.0
     bi2 = 0.0
     bj2 = 0.0
+    db2 = 0.0
     for c in range(3):
         ai = F[i, A + c]
         aj = F[j, A + c]
@@ -65,9 +75,10 @@ def pair_state(F, i, j, t, ballistic, lateral_period, vertical_period):
         if not ballistic:
             bi2 += (v0i - ai) ** 2
             bj2 += (v0j - aj) ** 2
+            db2 += ((v0j - aj) * wdj - (v0i - ai) * wdi) ** 2
     if ballistic:
-        return dx2, dxdv, dv2, da2, 0.0, 0.0, 1.0, 1.0
-    return dx2, dxdv, dv2, da2, bi2, bj2, wdi, wdj
+        return dx2, dxdv, dv2, da2, 0.0, 0.0, 1.0, 1.0, 0.0
+    return dx2, dxdv, dv2, da2, bi2, bj2, wdi, wdj, db2
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -94,9 +105,16 @@ def contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_pe
     sigma, sigma2, f_tol = _contact_tolerance(F, i, j)
     ti = F[i, TAU]
     tj = F[j, TAU]
+    # pairs that see the same fluid velocity (one cell of coherent eddies) take the bounds of their relative motion as
+    # well (see the module docstring); the terms that depend on the two time constants only
+    shared = (not ballistic and F[i, UF] == F[j, UF] and F[i, UF + 1] == F[j, UF + 1]
+              and F[i, UF + 2] == F[j, UF + 2])
+    inv_gap = abs(1.0 / tj - 1.0 / ti)
+    e_gap = min(1.0, abs(math.log(tj / ti)) / math.e) if shared and ti != tj else 0.0
     t = t_start
     for it in range(MAX_ITERATIONS):
-        dx2, dxdv, dv2, da2, bi2, bj2, ei, ej = pair_state(F, i, j, t, ballistic, lateral_period, vertical_period)
+        dx2, dxdv, dv2, da2, bi2, bj2, ei, ej, db2 = pair_state(F, i, j, t, ballistic, lateral_period,
+                                                                vertical_period)
         f = dx2 - sigma2
         fp = 2.0 * dxdv
         remaining = t_end - t
@@ -109,6 +127,10 @@ def contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_pe
             bj = math.sqrt(bj2) * ej
             vb = math.sqrt(da2) + bi + bj
             ab = bi / ti + bj / tj
+            if shared:
+                db = math.sqrt(db2)
+                vb = min(vb, math.sqrt(da2) + db + min(bi, bj) * e_gap)
+                ab = min(ab, db / tj + bi * inv_gap, db / ti + bj * inv_gap)
         xb = math.sqrt(dx2) + vb * remaining
         # f'' = 2 (|Dv|² + Dx.Da) >= -2 |Dx| |Da| >= -F2: only the negative side limits a safe step
         f2 = 2.0 * xb * ab
@@ -160,7 +182,7 @@ def straight_contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, ve
     Returns (time, 0) like contact_time.
     """
     sigma, sigma2, f_tol = _contact_tolerance(F, i, j)
-    dx2, dxdv, dv2, _, _, _, _, _ = pair_state(F, i, j, t_start, ballistic, lateral_period, vertical_period)
+    dx2, dxdv, dv2, _, _, _, _, _, _ = pair_state(F, i, j, t_start, ballistic, lateral_period, vertical_period)
     f = dx2 - sigma2
     if not dxdv < 0.0:
         return math.inf, 0     # receding or at rest relative to each other: a straight path never closes in

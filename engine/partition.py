@@ -75,7 +75,7 @@ NO_BOUNDARY = -1
 LAYER_LOW = 6       # exit codes 0..5: the faces, 2 axis + (0 lower, 1 upper)
 LAYER_HIGH = 7
 GENERATION_END = 8
-MAX_NEWTON = 200
+MAX_NEWTON = 200   # Newton steps of one crossing search (a few are needed: it converges quadratically)
 
 
 @nb.njit(cache=True)
@@ -331,7 +331,13 @@ def first_crossing(alpha, beta, gam, tau, on_entry, limit):
 @nb.njit(cache=True)
 def _refine(alpha, beta, gam, tau, lo, hi):
     """The root of g on [lo, hi], where g(lo) > 0 (or lo = 0 on the boundary) and g is monotone decreasing; the end
-    with g <= 0 is returned, within a few ulps of the root."""
+    with g <= 0 is returned, within a few ulps of the root.
+
+    g'' = -(gam/tau²) e^(-s/tau) has one sign on the whole axis, so Newton's method started from the end where the
+    tangent cannot overshoot (lo where g is convex, gam < 0; hi where it is concave) approaches the root from that
+    side, quadratically, never leaving the bracket (a step that would, from round-off, is a bisection). Each point
+    costs one expm1: g = alpha + beta s - gam m and g' = beta + (gam/tau)(1 + m), m = e^(-s/tau) - 1."""
+    eps = 2.220446049250313e-16
     g_hi = _g(alpha, beta, gam, tau, hi)
     grow = 0
     while g_hi > 0.0 and grow < 200:
@@ -342,34 +348,41 @@ def _refine(alpha, beta, gam, tau, lo, hi):
         grow += 1
     if g_hi == 0.0:
         return hi
-    x = hi
+    from_lo = gam < 0.0
+    x = lo if from_lo else hi
     for _ in range(MAX_NEWTON):
-        if not hi - lo > 2.0 * 2.220446049250313e-16 * hi:
-            break
-        d = beta + (gam / tau) * math.exp(-x / tau)
-        gx = _g(alpha, beta, gam, tau, x)
-        cand = x - gx / d if d != 0.0 else 0.5 * (lo + hi)
+        m = math.expm1(-x / tau)
+        gx = alpha + beta * x + gam * (-m)      # _g at x, the same operations
+        if gx > 0.0:
+            lo = x
+        else:
+            hi = x
+            if gx == 0.0:
+                return hi
+        if not hi - lo > 4.0 * eps * hi:
+            return hi
+        d = beta + (gam / tau) * (1.0 + m)
+        cand = x - gx / d if d < 0.0 else 0.5 * (lo + hi)
+        if abs(cand - x) < 4.0 * eps * max(abs(x), 1e-300):
+            break           # converged (a step that round-off puts on the bracket's end must not become a bisection)
         if not (lo < cand < hi):
             cand = 0.5 * (lo + hi)
-        gc = _g(alpha, beta, gam, tau, cand)
-        if gc > 0.0:
-            lo = cand
-        else:
-            hi = cand
-            if gc == 0.0:
-                break
-        # Newton converges to the root from one side: test a point just across it as well
-        step = abs(cand - x)
         x = cand
-        if step < 4.0 * 2.220446049250313e-16 * max(abs(cand), 1e-300):
-            probe = hi - 4.0 * 2.220446049250313e-16 * hi if gc <= 0.0 else lo + 4.0 * 2.220446049250313e-16 * lo
-            if lo < probe < hi:
-                gp = _g(alpha, beta, gam, tau, probe)
-                if gp > 0.0:
-                    lo = probe
-                else:
-                    hi = probe
+    # converged onto one end of the bracket (round-off may put the last step on either side of the root): close the
+    # bracket from there with steps of a few ulps of the root, doubling
+    up = x == lo
+    step = 2.0 * eps * max(abs(x), 1e-300)
+    for _ in range(64):
+        if not hi - lo > 8.0 * eps * hi:
             break
+        probe = lo + step if up else hi - step
+        if not (lo < probe < hi):
+            probe = 0.5 * (lo + hi)
+        if _g(alpha, beta, gam, tau, probe) > 0.0:
+            lo = probe
+        else:
+            hi = probe
+        step *= 2.0
     return hi
 
 

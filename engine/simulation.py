@@ -165,7 +165,7 @@ class Simulation:
         """Events so far: "eddies" (eddies met, each particle's first at t = 0 included), "collisions" (binary) and
         "own_events" (eddy changes after t = 0 plus drag refreshes); with collisions on, also the collision engine's
         diagnostics (predictions, candidate pairs, blocks, reserve re-searches, undecided searches, pressed-pair
-        separations; with the stepped detection: "steps", "candidate_pairs", "missed_overlaps", the overlaps found at a
+        separations, blocks ended early or built shorter; with the stepped detection: "steps", "candidate_pairs", "missed_overlaps", the overlaps found at a
         step start that the steps before had missed, and "deepest_overlap", the deepest of them / sigma)."""
         I = self._state.I
         out = {"eddies": int(I[:, EDDIES].sum()), "collisions": 0, "own_events": int(I[:, STAMP].sum())}

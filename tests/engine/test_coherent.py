@@ -244,14 +244,20 @@ def case_decaying():
 def test_collisions_match_brute_force(case):
     """Collisions with coherent eddies: the engine's log against the brute-force reference (every pair checked, its
     own cell exits by dense sampling and brentq, its own partition): the same pairs in the same order, times to
-    1e-9 relative, and the same eddies met."""
+    1e-9 relative, and the same eddies met. Both cases change the eddies of many particles at once (a generation's
+    end, a layer), so they also take the collision engine's two safeguards: blocks that end early and (decaying)
+    blocks built again shorter."""
     params, x, v, d, rho, t_end = case()
     bf = BruteForce(params, x, v, d, rho, seed=0).run(t_end)
     sim = Simulation.from_arrays(params, x, v, d, rho, seed=0).advance(t_end)
     got, want = sim.collision_log(), bf.log_array()
     rep = compare_logs(got, want)
     print(f"\n[coherent reference {case.__name__}] {describe(rep, got, want)}; eddies engine "
-          f"{sim.counters['eddies']} / reference {int(bf.n_eddy.sum())}")
+          f"{sim.counters['eddies']} / reference {int(bf.n_eddy.sum())}; blocks ended early "
+          f"{sim.counters['blocks_ended_early']}, built shorter {sim.counters['blocks_built_shorter']}")
     assert len(want) >= 20
     assert_same_log(got, want)
     assert sim.counters["eddies"] == int(bf.n_eddy.sum())
+    assert sim.counters["blocks_ended_early"] > 0
+    if case is case_decaying:
+        assert sim.counters["blocks_built_shorter"] > 0
