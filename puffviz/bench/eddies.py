@@ -4,9 +4,9 @@
 seed: the median wall time of the advance over the repeats (and its range), the events of each run (eddies met,
 own events, collisions, contact predictions), and coherent eddies once more with 0.5 ms collision blocks. Coherent
 eddies give neighbours the same fluid velocity: half the collisions, but more eddy changes (a particle changes
-eddy at each cell it leaves, and each change costs a search for the next exit), and at a generation's end the
-whole puff changes velocity inside one block, whose grown candidate balls then hold many partners (more
-predictions with the default 4 ms blocks, fewer with 0.5 ms ones).
+eddy at each cell it leaves, and each change costs a search for the next exit). Neighbours in one cell drift
+together, so the puff stays dense and its blocks hold more candidate pairs; the relative bounds of pairs that share
+a fluid velocity (engine/contact.py, engine/collisions.py) rule most of them out without a search.
 
 ``coherent``: the four Snyder & Lumley scenes without collisions, with collisions and independent eddies, and with
 collisions and coherent eddies: the collision totals, <X²> when the puff passes y/M = 171, <u_p²> at 100 ms and
@@ -28,8 +28,9 @@ from .framework import SNYDER_LUMLEY, SectionResult, stats, table, timed_run
 MS = 1e3
 CM2 = 1e4
 # Params.collision_block for the coherent runs with collisions (a speed setting: the same collisions, see
-# section_eddies): at a generation's end a whole puff changes velocity at once, and every candidate ball of a long
-# block then grows; 0.5 ms blocks ran a hollow-glass puff 18 times faster than the default 4 ms
+# section_eddies): at a generation's end a whole puff changes velocity at once, and the engine then ends its block
+# early and builds shorter ones; a hollow-glass puff, gathered densely at the faces, still runs its first 50 ms in
+# 4.1 s with 0.5 ms blocks against 8.6 s with the default 4 ms
 COHERENT_BLOCK = 5e-4
 
 
@@ -43,7 +44,7 @@ def section_eddies(cfg) -> SectionResult:
     if cfg.quick:
         base = base.with_changes(particles=1000)
     t_end = 0.05 if cfg.quick else base.end_time()
-    repeats = 1 if cfg.quick else 3
+    repeats = 1 if cfg.quick else 5
     models = ("independent", "coherent", f"coherent, {COHERENT_BLOCK * 1e3:g} ms blocks")
     changes = {models[0]: dict(eddy_model="independent"), models[1]: dict(eddy_model="coherent"),
                models[2]: dict(eddy_model="coherent", collision_block=COHERENT_BLOCK)}
