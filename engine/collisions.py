@@ -25,8 +25,8 @@ time, the sample is taken, and the block goes on):
 
 Events at exactly t1 belong to the next block. The length of the next block follows from the work of the last one
 (counted, not timed, so that a run does not depend on the machine): longer while blocks find few candidate pairs,
-shorter when they find many. A block in which a quarter of the balls had to be replaced ends at once (the next one
-starts from the state there): its balls no longer describe the paths.
+shorter when they find many. A block whose balls were replaced N/4 times ends at once (the next one starts from the
+state there): its balls no longer describe the paths.
 """
 
 from __future__ import annotations
@@ -879,7 +879,8 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     return blk, log_t, log_i, log_j, n_log, k, t_limit, status
 
 
-# a block ends early once more than CUT_FRACTION of its particles (and at least CUT_MIN) needed a new ball: their
+# a block ends early once its balls were replaced more than CUT_FRACTION x N times (a particle may count more than
+# once; at least CUT_MIN): their
 # grown balls would find ever more partners for the rest of the block (coherent eddies, where a whole puff changes
 # eddy within a block: the first 50 ms of a coherent hollow-glass puff took 164 s without it, 8.6 s with it)
 CUT_FRACTION = 0.25

@@ -331,7 +331,8 @@ def first_crossing(alpha, beta, gam, tau, on_entry, limit):
 @nb.njit(cache=True)
 def _refine(alpha, beta, gam, tau, lo, hi):
     """The root of g on [lo, hi], where g(lo) > 0 (or lo = 0 on the boundary) and g is monotone decreasing; the end
-    with g <= 0 is returned, within a few ulps of the root.
+    with g <= 0 is returned, within a few ulps of the root, or where g is flat against its terms, within the
+    round-off of g over its slope (there the computed g is a step function of s).
 
     g'' = -(gam/tau²) e^(-s/tau) has one sign on the whole axis, so Newton's method started from the end where the
     tangent cannot overshoot (lo where g is convex, gam < 0; hi where it is concave) approaches the root from that

@@ -215,6 +215,24 @@ def test_same_run_however_advance_is_called():
     assert np.array_equal(a.position, b.position) and np.array_equal(a.fluid_velocity_seen, b.fluid_velocity_seen)
 
 
+@pytest.mark.parametrize("case", ["homogeneous", "decaying"])
+def test_same_run_however_advance_is_called_with_blocks_cut_short(case):
+    """The brute-force cases, whose blocks end early and (decaying) are built again shorter: one advance call and
+    17 irregular calls give the same collision log and final state bit for bit (where a block ends is decided by
+    counts of the run itself, never by where a call stops)."""
+    params, x, v, d, rho, t_end = {"homogeneous": case_homogeneous, "decaying": case_decaying}[case]()
+    one = Simulation.from_arrays(params, x, v, d, rho, seed=0).advance(t_end)
+    many = Simulation.from_arrays(params, x, v, d, rho, seed=0)
+    stops = np.cumsum(np.random.default_rng(4).uniform(0.2, 1.8, 17))
+    for t in stops / stops[-1] * t_end * 0.999:
+        many.advance(float(t))
+    many.advance(t_end)
+    assert one.counters["blocks_ended_early"] > 0
+    assert one.counters == many.counters
+    assert np.array_equal(one.collision_log(), many.collision_log())
+    assert np.array_equal(one.snapshot().position, many.snapshot().position)
+
+
 def case_homogeneous():
     """125 spheres of 87 um, 1000 kg/m³, 3 % gaps, an open domain, homogeneous turbulence with cells of 0.15 mm
     (u' = 0.2 m/s, T = 0.75 ms), Schiller-Naumann drag, initial velocities perturbed by 0.01 m/s: the lattice spans
