@@ -648,8 +648,8 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     be continued later from where it stopped, so where the caller stops does not matter.
 
     Returns (Block, log arrays, log length, next sample index, time reached, status); status <= -3: particle
-    -3 - status met undefined turbulence; status 1: the block ended early, at the time reached, because more than
-    CUT_FRACTION of its balls had been replaced (its end, blk.scal[1], is then that time).
+    -3 - status met undefined turbulence; status 1: the block ended early, at the time reached, because its balls
+    had been replaced more than CUT_FRACTION x N times (its end, blk.scal[1], is then that time).
     """
     ballistic = P[P_BALLISTIC] != 0.0
     periods = P[P_PERIODS:P_PERIODS + 3]
@@ -880,9 +880,9 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
 
 
 # a block ends early once its balls were replaced more than CUT_FRACTION x N times (a particle may count more than
-# once; at least CUT_MIN): their
-# grown balls would find ever more partners for the rest of the block (coherent eddies, where a whole puff changes
-# eddy within a block: the first 50 ms of a coherent hollow-glass puff took 164 s without it, 8.6 s with it)
+# once; at least CUT_MIN): the grown balls would find ever more partners for the rest of the block (coherent eddies,
+# where a whole puff changes eddy within a block: the first 50 ms of a coherent hollow-glass puff took 164 s
+# without it, 8.6 s with it)
 CUT_FRACTION = 0.25
 CUT_MIN = 32
 

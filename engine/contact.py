@@ -10,7 +10,9 @@ with e = e^(-h/tau), and since |e_j - e_i| <= min(1, |ln(tau_j/tau_i)|/e) and |e
 |1/tau_j - 1/tau_i| for every h >= 0 (the derivatives in tau are at most 1/(e tau) and 1/tau²),
 |Dv| <= |Dc| + |B_j - B_i| + |B_i| min(1, |ln(tau_j/tau_i)|/e) and |Da| <= |B_j - B_i|/tau_j + |B_i| |1/tau_j - 1/tau_i|
 (or the same with i and j exchanged). For pairs that see the same fluid velocity (one cell of coherent eddies) the
-search takes the smaller of the two bounds of each; other pairs keep the first (their slips are unrelated). From any time t with f > 0, the quadratic lower bound
+search takes the smaller of the two bounds of each; other pairs keep the first (their slips are unrelated).
+
+From any time t with f > 0, the quadratic lower bound
 f + f' h - F2 h²/2 (F2 = 2 max|Dx| max|Da| >= -f'', since |Dv|² >= 0) has its first root at h* = (f' + sqrt(f'² + 2 F2 f)) / F2, and f has no root before t + h*
 (Bannerman, Strobl, Formella & Poeschel 2014, "Stable algorithm for event detection in event-driven particle
 dynamics"). Stepping by h* (with the bound re-evaluated at each step) therefore cannot skip an earlier root;
@@ -109,7 +111,7 @@ def contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_pe
     # well (see the module docstring); the terms that depend on the two time constants only
     shared = (not ballistic and F[i, UF] == F[j, UF] and F[i, UF + 1] == F[j, UF + 1]
               and F[i, UF + 2] == F[j, UF + 2])
-    inv_gap = abs(1.0 / tj - 1.0 / ti)
+    inv_gap = abs(1.0 / tj - 1.0 / ti) if shared else 0.0
     e_gap = min(1.0, abs(math.log(tj / ti)) / math.e) if shared and ti != tj else 0.0
     t = t_start
     for it in range(MAX_ITERATIONS):

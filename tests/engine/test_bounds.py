@@ -49,7 +49,7 @@ def velocity(F, i, s, ballistic):
     return a + (v0 - a) * np.exp(-s / F[i, TAU])
 
 
-def pair_table(rng, shared_slip, ballistic=False, tau_spread=0.05):
+def pair_table(rng, shared_slip, tau_spread=0.05):
     """Two particles based at t = 0, 0.3 mm apart: terminal velocities a and initial velocities v0 near 1 m/s;
     ``shared_slip``: the same fluid velocity and nearly the same slip (a cell of coherent eddies)."""
     F = np.zeros((2, NF))
@@ -75,7 +75,7 @@ def pair_table(rng, shared_slip, ballistic=False, tau_spread=0.05):
 def test_relative_lag_bounds_the_relative_paths_departure(seed, case):
     rng = np.random.default_rng(seed)
     ballistic = case == "ballistic"
-    F = pair_table(rng, shared_slip=case != "unrelated", ballistic=ballistic)
+    F = pair_table(rng, shared_slip=case != "unrelated")
     if ballistic:
         F[1, A:A + 3] = F[0, A:A + 3] + rng.normal(0, 0.5, 3)
     span = rng.uniform(1e-4, 4e-3)
@@ -130,13 +130,17 @@ def first_contact_by_scan(F, t_end, sigma, n=20001):
     k = hit[0]
     if k == 0:
         return 0.0
-    lo, hi = s[k - 1], s[k]
-    f = lambda x: np.linalg.norm(path(F, 1, [x], False) - path(F, 0, [x], False)) - sigma  # noqa: E731
+    return first_nonpositive(lambda x: np.linalg.norm(path(F, 1, [x], False) - path(F, 0, [x], False)) - sigma,
+                             s[k - 1], s[k])
+
+
+def first_nonpositive(f, lo, hi):
+    """Bisection to the last float: the first point of [lo, hi] with f <= 0, given f(lo) > 0 >= f(hi)."""
     for _ in range(200):
         mid = 0.5 * (lo + hi)
         if mid in (lo, hi):
             break
-        lo, hi = (mid, hi) if f(mid) > 0 else (lo, mid)
+        lo, hi = (mid, hi) if f(mid) > 0.0 else (lo, mid)
     return hi
 
 
@@ -190,12 +194,7 @@ def test_first_crossing_against_a_brute_force_root(seed):
         # no crossing before the limit that a fine grid sees: none at all, or one beyond the limit (or a graze)
         assert math.isinf(s) or s > limit or g(s) <= 0.0
         return
-    lo, hi = grid[below[0] - 1], grid[below[0]]
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if mid in (lo, hi):
-            break
-        lo, hi = (mid, hi) if g(mid) > 0.0 else (lo, mid)
+    hi = first_nonpositive(g, grid[below[0] - 1], grid[below[0]])
     assert g(s) <= 0.0
     # the root is defined to the round-off of g (a few ulps of its largest term) over its slope there
     eps = 2.220446049250313e-16
