@@ -37,10 +37,12 @@ def next_refresh(F, i, t, P):
     """The time of particle i's next drag refresh after its path was set at t (its drag set; see
     engine.motion.refresh_time). Every change of a path comes through here (an eddy change, a refresh, a collision in
     engine/collisions.py and engine/stepped.py), so with coherent eddies it also finds the path's exit from its cell
-    and sets F[i, T_EDDY] to it (engine/partition.py)."""
+    and sets F[i, T_EDDY] to it (engine/partition.py), where the exit comes before that refresh: the refresh changes
+    the path, and the exit is found again then."""
+    t_refresh = refresh_time(F, i, t, int(P[P_DRAG_MODE]), P[P_NU], P[P_DRAG_TOL], P[P_REFRESH])
     if P[P_EDDY_MODEL] != 0.0 and P[P_TURBULENCE] != 0.0:
-        cell_exit(F, i, t, P)
-    return refresh_time(F, i, t, int(P[P_DRAG_MODE]), P[P_NU], P[P_DRAG_TOL], P[P_REFRESH])
+        cell_exit(F, i, t, P, t_refresh)
+    return t_refresh
 
 
 @nb.njit(cache=True, _nrt=False)

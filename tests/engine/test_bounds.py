@@ -10,7 +10,9 @@ same fluid velocity with nearly the same slip.
 - collisions.ball_need: the radius a ball needs to hold the rest of a path;
 - contact.contact_time for pairs that share a fluid velocity (their relative bounds) against a dense scan of the
   gap, and against the same search with the pair's fluid velocities made unequal (the bounds of each path alone);
-- partition.first_crossing against the first sign change of g on a fine grid, refined by bisection to an ulp.
+- partition.first_crossing against the first sign change of g on a fine grid, refined by bisection to an ulp;
+- partition.cell_exit told the path's next change (a drag refresh) against the same search without it: the same exit
+  bit for bit where it comes first, never an earlier one where it does not.
 
 Tolerances: the sampled departures and distances must not exceed the bounds by more than round-off (1e-12
 relative); contact times agree to 1e-10 relative with each other (both searches stop within 1e-14 sigma of contact,
@@ -25,8 +27,9 @@ import pytest
 
 from engine.collisions import ball_need, relative_lag
 from engine.contact import contact_time
-from engine.layout import A, DIAMETER, NF, T0, TAU, UF, V0, X0
-from engine.partition import first_crossing
+from engine.layout import (A, CELL_HI, CELL_LO, DIAMETER, ENTRY, EXIT, GEN_END, GEN_HI, GEN_LO, NF, NP, P_FLOW, T0,
+                           T_EDDY, TAU, UF, V0, X0)
+from engine.partition import cell_exit, first_crossing
 
 RNG_SEEDS = range(40)
 
@@ -201,3 +204,43 @@ def test_first_crossing_against_a_brute_force_root(seed):
     slope = abs(beta + gam / tau * math.exp(-hi / tau))
     noise = 8 * eps * (abs(alpha) + abs(beta) * hi + abs(gam)) / max(slope, 1e-300)
     assert s == pytest.approx(hi, rel=4 * eps, abs=noise)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_cell_exit_before_a_refresh_is_the_search_without_it(seed):
+    """A cell's exit that comes before the path's next change is the same, bit for bit, whether or not the search is
+    told of that change (it then skips the boundaries that cannot be reached before it); an exit after the change is
+    never reported earlier than the full search finds it (the change finds it again). Random paths in random
+    cells of a lattice moving at V, a generation end and layer heights included; the changes fall before, at and
+    after each exit."""
+    rng = np.random.default_rng(1000 + seed)
+    V = 6.55
+    P = np.zeros(NP)
+    P[P_FLOW + 1] = V
+    n = 50
+    F = np.zeros((n, NF))
+    F[:, DIAMETER] = 10 ** rng.uniform(-5, -3.5, n)
+    F[:, TAU] = 10 ** rng.uniform(-3, 0, n)
+    side = 10 ** rng.uniform(-3, -2, (n, 3))
+    F[:, CELL_LO:CELL_LO + 3] = rng.uniform(-0.01, 0.01, (n, 3))
+    F[:, CELL_HI:CELL_HI + 3] = F[:, CELL_LO:CELL_LO + 3] + side
+    t = 0.03
+    F[:, X0:X0 + 3] = F[:, CELL_LO:CELL_LO + 3] + rng.uniform(0, 1, (n, 3)) * side
+    F[:, X0 + 1] += V * t
+    F[:, V0:V0 + 3] = rng.normal(0, 0.3, (n, 3)) + [0, V, 0]
+    F[:, A:A + 3] = rng.normal(0, 0.3, (n, 3)) + [0, V, 0]
+    F[:, GEN_LO] = F[:, X0 + 1] - rng.uniform(0, 0.05, n)
+    F[:, GEN_HI] = F[:, X0 + 1] + rng.uniform(0, 0.05, n)
+    F[:, GEN_END] = t + rng.uniform(0, 0.05, n)
+    F[:, ENTRY] = -1.0
+    for i in range(n):
+        full = F.copy()
+        cell_exit(full, i, t, P, math.inf)
+        t_exit = full[i, T_EDDY]
+        for t_before in (t + 0.5 * (t_exit - t), t_exit, t + 2.0 * (t_exit - t) + 1e-9, t + rng.uniform(0, 0.05)):
+            told = F.copy()
+            cell_exit(told, i, t, P, t_before)
+            if t_exit < t_before:
+                assert told[i, T_EDDY] == t_exit and told[i, EXIT] == full[i, EXIT]
+            else:
+                assert told[i, T_EDDY] >= t_exit
