@@ -2,9 +2,12 @@
 
 ``eddies``: the copper scene with collisions, run with independent and with coherent eddies alternately, the same
 seed: the median wall time of the advance over the repeats (and its range), the events of each run (eddies met,
-own events, collisions, contact predictions), and coherent eddies once more with 0.5 ms collision blocks. Coherent
-eddies give neighbours the same fluid velocity: half the collisions, but more eddy changes (a particle changes
-eddy at each cell it leaves, and each change costs a search for the next exit). Neighbours in one cell drift
+own events, collisions, contact predictions), and coherent eddies once more with 0.5 ms collision blocks. The
+order of the runs is reversed every other repeat (A B C, C B A, ...), so that a machine that slows down or speeds
+up over the section weighs on both models alike, and the ratio is given both of the medians and as the median of
+each repeat's own ratio. Coherent eddies give neighbours the same fluid velocity: half the collisions, but more
+eddy changes (a particle changes eddy at each cell it leaves, and each change of path searches for the next exit
+before the path's next drag refresh). Neighbours in one cell drift
 together, so the puff stays dense and its blocks hold more candidate pairs; the relative bounds of pairs that share
 a fluid velocity (engine/contact.py, engine/collisions.py) rule most of them out without a search.
 
@@ -44,7 +47,7 @@ def section_eddies(cfg) -> SectionResult:
     if cfg.quick:
         base = base.with_changes(particles=1000)
     t_end = 0.05 if cfg.quick else base.end_time()
-    repeats = 1 if cfg.quick else 5
+    repeats = 1 if cfg.quick else 7
     models = ("independent", "coherent", f"coherent, {COHERENT_BLOCK * 1e3:g} ms blocks")
     changes = {models[0]: dict(eddy_model="independent"), models[1]: dict(eddy_model="coherent"),
                models[2]: dict(eddy_model="coherent", collision_block=COHERENT_BLOCK)}
@@ -53,7 +56,7 @@ def section_eddies(cfg) -> SectionResult:
     for m in models[:2]:        # warm both (compilation is not timed)
         timed_run(base.with_changes(particles=min(base.release.count, 1000), **changes[m]), 0.01)
     for r in range(repeats):
-        for m in models:
+        for m in (models if r % 2 == 0 else models[::-1]):
             cfg.log(f"  eddies: copper with collisions, {m} eddies, repeat {r + 1}/{repeats}, "
                     f"{base.release.count:,} particles to t = {t_end:.3f} s")
             sim, _, advance = timed_run(base.with_changes(**changes[m]), t_end)
@@ -64,18 +67,21 @@ def section_eddies(cfg) -> SectionResult:
             + [f"{counts[m][k]:,}" for k in ("collisions", "eddies", "own_events", "predictions")] for m in models]
     ratio = st["coherent"]["median"] / st["independent"]["median"]
     ratio2 = st[models[2]]["median"] / st["independent"]["median"]
+    paired = stats([c / i for c, i in zip(times["coherent"], times["independent"])])
     md = (f"Copper, {base.release.count:,} particles, collisions on, to t = {t_end:.3f} s, the same seed; "
-          f"{repeats} repeat(s) of each, alternating; medians (range). The last row: coherent eddies with "
+          f"{repeats} repeat(s) of each, alternating (the order reversed every other repeat); medians (range). The last row: coherent eddies with "
           f"Params.collision_block = {COHERENT_BLOCK * 1e3:g} ms (the default is "
           f"{base.params.collision_block * 1e3:g} ms), a speed setting: the same collisions and eddies.\n\n"
           + table(["eddies", "advance wall (s)", "collisions", "eddies met", "own events", "contact predictions"],
                   rows)
           + f"\n\nCoherent / independent wall time: {ratio:.2f} (default blocks), {ratio2:.2f} "
-            f"({COHERENT_BLOCK * 1e3:g} ms blocks).\n")
+            f"({COHERENT_BLOCK * 1e3:g} ms blocks). The median of each repeat's own ratio (default blocks): "
+            f"{paired['median']:.2f} ({paired['min']:.2f}..{paired['max']:.2f}).\n")
     summary = [["copper with collisions: coherent / independent eddies, wall time",
-                f"{ratio:.2f} ({st['coherent']['median']:.2f} s / {st['independent']['median']:.2f} s)"]]
+                f"{ratio:.2f} ({st['coherent']['median']:.2f} s / {st['independent']['median']:.2f} s); "
+                f"per repeat {paired['median']:.2f} ({paired['min']:.2f}..{paired['max']:.2f})"]]
     return SectionResult("eddies", "Independent and coherent eddies: speed (copper, collisions)", md,
-                         data={"t_end_s": t_end, "times": st, "counts": counts}, summary=summary)
+                         data={"t_end_s": t_end, "times": st, "paired_ratio": paired, "counts": counts}, summary=summary)
 
 
 def _at(st, t):
