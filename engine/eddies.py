@@ -18,7 +18,7 @@ from .flow import turbulence_from
 from .layout import (EDDIES, P_CROSSING, P_DRAG_MODE, P_EDDY_MODEL, P_FLOW, P_NU, P_ORIGIN_Y, P_STATIONARY,
                      P_TURBULENCE, T_EDDY, TAU, UF, V0, X0)
 from .motion import set_drag
-from .partition import coherent_eddy
+from .partition import enter_next_cell
 from .rng import eddy_normals, eddy_phase
 
 
@@ -40,8 +40,9 @@ def new_eddy(F, I, key, i, t, P, first):
         F[i, T_EDDY] = math.inf
         return True
     if P[P_EDDY_MODEL] != 0.0:
-        # the cell beyond the boundary crossed now; its end is found with the drag set (next_refresh)
-        if not coherent_eddy(F, I, i, t, P, first):
+        # the cell beyond the boundary crossed now; its end is found with the drag set (next_refresh); compiled
+        # only for a coherent-eddy scene's P (engine/partition.py: uses_cells)
+        if not enter_next_cell(F, I, i, t, P, first):
             return False
         I[i, EDDIES] += 1
         set_drag(F, i, drag_mode, P[P_NU])

@@ -13,7 +13,7 @@ from .eddies import new_eddy
 from .layout import (P_BALLISTIC, P_DRAG_MODE, P_DRAG_TOL, P_EDDY_MODEL, P_NU, P_REFRESH, P_TURBULENCE, STAMP, T0,
                      T_EDDY, T_REFRESH)
 from .motion import move_to, refresh_time, set_drag
-from .partition import cell_exit
+from .partition import find_cell_exit
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -41,7 +41,7 @@ def next_refresh(F, i, t, P):
     the path, and the exit is found again then."""
     t_refresh = refresh_time(F, i, t, int(P[P_DRAG_MODE]), P[P_NU], P[P_DRAG_TOL], P[P_REFRESH])
     if P[P_EDDY_MODEL] != 0.0 and P[P_TURBULENCE] != 0.0:
-        cell_exit(F, i, t, P, t_refresh)
+        find_cell_exit(F, i, t, P, t_refresh)
     return t_refresh
 
 

@@ -67,6 +67,7 @@ import math
 
 import numba as nb
 import numpy as np
+from numba.extending import overload
 
 from .flow import ORIGIN_TOLERANCE, turbulence_from
 from .layout import (A, CELL, CELL_HI, CELL_LO, DIAMETER, ENTRY, EXIT, GEN, GEN_END, GEN_HI, GEN_LO, P_FLOW, P_ORIGIN_X,
@@ -437,3 +438,44 @@ def cell_exit(F, i, t, P, t_before):
             code = np.int64(LAYER_HIGH)
     F[i, T_EDDY] = t + best
     F[i, EXIT] = float(code)
+
+
+# Compiling only the eddy model in use. The eddy model is part of the type of P: a coherent-eddy scene's P is
+# read-only (engine/state.py: physics_from), an independent-eddy scene's is writeable, and numba compiles each
+# kernel that takes P once per type. The two places where the models differ call the functions below, which numba
+# resolves while compiling (an overload chooses the body from P's type): with a writeable P they are empty, so an
+# independent-eddy scene never compiles the partition's kernels (about 3.4 s of a first start's compilation).
+def uses_cells(P):
+    """Whether P is a coherent-eddy scene's constants: read-only (numba: its array type is not mutable)."""
+    return not P.flags.writeable
+
+
+@overload(uses_cells, jit_options={"cache": True})
+def _uses_cells(P):
+    cells = not P.mutable
+    return lambda P: cells
+
+
+def enter_next_cell(F, I, i, t, P, first):
+    """:func:`coherent_eddy` where P is a coherent-eddy scene's (see :func:`uses_cells`); False otherwise."""
+    return coherent_eddy(F, I, i, t, P, first) if uses_cells(P) else False
+
+
+@overload(enter_next_cell, jit_options={"cache": True})
+def _enter_next_cell(F, I, i, t, P, first):
+    if P.mutable:
+        return lambda F, I, i, t, P, first: False
+    return lambda F, I, i, t, P, first: coherent_eddy(F, I, i, t, P, first)
+
+
+def find_cell_exit(F, i, t, P, t_before):
+    """:func:`cell_exit` where P is a coherent-eddy scene's (see :func:`uses_cells`); nothing otherwise."""
+    if uses_cells(P):
+        cell_exit(F, i, t, P, t_before)
+
+
+@overload(find_cell_exit, jit_options={"cache": True})
+def _find_cell_exit(F, i, t, P, t_before):
+    if P.mutable:
+        return lambda F, i, t, P, t_before: None
+    return lambda F, i, t, P, t_before: cell_exit(F, i, t, P, t_before)

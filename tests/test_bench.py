@@ -119,9 +119,14 @@ def test_gas_rates_follow_enskog_between_the_two_volume_fractions(report):
 
 
 def test_compile_section_lists_kernels_and_a_scene_without_collisions_compiles_none_of_theirs(report):
+    """Copper has independent eddies: neither of its runs compiles the coherent eddies' partition (only the two empty
+    bodies that its dispatch chooses for an independent-eddy scene's constants, engine/partition.py: uses_cells)."""
     comp = json.loads((report / "results.json").read_text())["sections"]["compile"]
     free, coll = comp["without collisions"], comp["with collisions"]
     assert free["collision_kernels"] == []
+    for run in (free, coll):
+        partition = [k for k in run["cold"][0]["kernels"] if k.startswith("engine.partition.")]
+        assert partition and all(k.endswith("<locals>.<lambda>") for k in partition), partition
     assert "engine.collisions.run_block" in coll["collision_kernels"]
     assert free["cold"][0]["kernels"] and free["cold"][0]["compile_s"] > 0
     assert coll["warm"][0]["compile_s"] == 0.0          # the second process loads every kernel from the cache
