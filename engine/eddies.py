@@ -41,7 +41,7 @@ def new_eddy(F, I, key, i, t, P, first):
         return True
     if P[P_EDDY_MODEL] != 0.0:
         # the cell beyond the boundary crossed now; its end is found with the drag set (next_refresh); compiled
-        # only for a coherent-eddy scene's P (engine/partition.py: uses_cells)
+        # only for a coherent-eddy scene's P (engine/partition.py: enter_next_cell)
         if not enter_next_cell(F, I, i, t, P, first):
             return False
         I[i, EDDIES] += 1

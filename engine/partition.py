@@ -441,24 +441,15 @@ def cell_exit(F, i, t, P, t_before):
 
 
 # Compiling only the eddy model in use. The eddy model is part of the type of P: a coherent-eddy scene's P is
-# read-only (engine/state.py: physics_from), an independent-eddy scene's is writeable, and numba compiles each
-# kernel that takes P once per type. The two places where the models differ call the functions below, which numba
-# resolves while compiling (an overload chooses the body from P's type): with a writeable P they are empty, so an
-# independent-eddy scene never compiles the partition's kernels (about 3.4 s of a first start's compilation).
-def uses_cells(P):
-    """Whether P is a coherent-eddy scene's constants: read-only (numba: its array type is not mutable)."""
-    return not P.flags.writeable
-
-
-@overload(uses_cells, jit_options={"cache": True})
-def _uses_cells(P):
-    cells = not P.mutable
-    return lambda P: cells
-
-
+# read-only (engine/state.py: physics_from, from Params.eddy_model, as P[P_EDDY_MODEL]), an independent-eddy scene's
+# is writeable, and numba compiles each kernel that takes P once per type. The two places where the models differ
+# (engine/eddies.py: new_eddy, engine/events.py: next_refresh) call the functions below, which numba resolves while
+# compiling (an overload chooses the body from P's type): with a writeable P they are empty, so an independent-eddy
+# scene never compiles the partition's kernels (copper without collisions, empty cache: 10.6 s of compilation
+# before, 6.8 s after).
 def enter_next_cell(F, I, i, t, P, first):
-    """:func:`coherent_eddy` where P is a coherent-eddy scene's (see :func:`uses_cells`); False otherwise."""
-    return coherent_eddy(F, I, i, t, P, first) if uses_cells(P) else False
+    """:func:`coherent_eddy` where P is a coherent-eddy scene's (read-only); False otherwise."""
+    return coherent_eddy(F, I, i, t, P, first) if not P.flags.writeable else False
 
 
 @overload(enter_next_cell, jit_options={"cache": True})
@@ -469,8 +460,8 @@ def _enter_next_cell(F, I, i, t, P, first):
 
 
 def find_cell_exit(F, i, t, P, t_before):
-    """:func:`cell_exit` where P is a coherent-eddy scene's (see :func:`uses_cells`); nothing otherwise."""
-    if uses_cells(P):
+    """:func:`cell_exit` where P is a coherent-eddy scene's (read-only); nothing otherwise."""
+    if not P.flags.writeable:
         cell_exit(F, i, t, P, t_before)
 
 

@@ -60,7 +60,7 @@ def physics_from(params, origin_y: float = 0.0, seed: int = 0, origin_xz=(0.0, 0
     P[P_ORIGIN_X] = origin_xz[0]
     P[P_ORIGIN_Z] = origin_xz[1]
     # the eddy model is also P's type: read-only for coherent eddies, so that the kernels compiled for a scene hold
-    # only its model (engine/partition.py: uses_cells)
+    # only its model (engine/partition.py: enter_next_cell)
     P.flags.writeable = params.eddy_model != "coherent"
     return P
 

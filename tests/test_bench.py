@@ -120,7 +120,7 @@ def test_gas_rates_follow_enskog_between_the_two_volume_fractions(report):
 
 def test_compile_section_lists_kernels_and_a_scene_without_collisions_compiles_none_of_theirs(report):
     """Copper has independent eddies: neither of its runs compiles the coherent eddies' partition (only the two empty
-    bodies that its dispatch chooses for an independent-eddy scene's constants, engine/partition.py: uses_cells)."""
+    bodies that its dispatch chooses for an independent-eddy scene's constants, engine/partition.py: enter_next_cell)."""
     comp = json.loads((report / "results.json").read_text())["sections"]["compile"]
     free, coll = comp["without collisions"], comp["with collisions"]
     assert free["collision_kernels"] == []

@@ -7,9 +7,9 @@ order of the runs is reversed every other repeat (A B C, C B A, ...), so that a 
 up over the section weighs on both models alike, and the ratio is given both of the medians and as the median of
 each repeat's own ratio. Coherent eddies give neighbours the same fluid velocity: half the collisions, but more
 eddy changes (a particle changes eddy at each cell it leaves, and each change of path searches for the next exit
-before the path's next drag refresh). Neighbours in one cell drift
-together, so the puff stays dense and its blocks hold more candidate pairs; the relative bounds of pairs that share
-a fluid velocity (engine/contact.py, engine/collisions.py) rule most of them out without a search.
+before the path's next drag refresh). Neighbours in one cell drift together, so the puff stays dense and its blocks
+hold more candidate pairs; the relative bounds of pairs that share a fluid velocity (engine/contact.py,
+engine/collisions.py) rule most of them out without a search.
 
 ``coherent``: the four Snyder & Lumley scenes without collisions, with collisions and independent eddies, and with
 collisions and coherent eddies: the collision totals, <X²> when the puff passes y/M = 171, <u_p²> at 100 ms and
@@ -69,7 +69,8 @@ def section_eddies(cfg) -> SectionResult:
     ratio2 = st[models[2]]["median"] / st["independent"]["median"]
     paired = stats([c / i for c, i in zip(times["coherent"], times["independent"])])
     md = (f"Copper, {base.release.count:,} particles, collisions on, to t = {t_end:.3f} s, the same seed; "
-          f"{repeats} repeat(s) of each, alternating (the order reversed every other repeat); medians (range). The last row: coherent eddies with "
+          f"{repeats} repeat(s) of each, alternating (the order reversed every other repeat); medians (range). "
+          f"The last row: coherent eddies with "
           f"Params.collision_block = {COHERENT_BLOCK * 1e3:g} ms (the default is "
           f"{base.params.collision_block * 1e3:g} ms), a speed setting: the same collisions and eddies.\n\n"
           + table(["eddies", "advance wall (s)", "collisions", "eddies met", "own events", "contact predictions"],
@@ -81,7 +82,8 @@ def section_eddies(cfg) -> SectionResult:
                 f"{ratio:.2f} ({st['coherent']['median']:.2f} s / {st['independent']['median']:.2f} s); "
                 f"per repeat {paired['median']:.2f} ({paired['min']:.2f}..{paired['max']:.2f})"]]
     return SectionResult("eddies", "Independent and coherent eddies: speed (copper, collisions)", md,
-                         data={"t_end_s": t_end, "times": st, "paired_ratio": paired, "counts": counts}, summary=summary)
+                         data={"t_end_s": t_end, "times": st, "paired_ratio": paired, "counts": counts},
+                         summary=summary)
 
 
 def _at(st, t):
