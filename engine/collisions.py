@@ -481,7 +481,9 @@ def block_pairs(F, P, ws, blk, counters):
     g = ws.grid
     d_max = blk.scal[2]
     r_cell = blk.scal[3]
-    n_pairs = 0
+    # counters passed on to other kernels start as np.int64(0), not 0: from a literal 0, numba compiles each kernel
+    # they reach twice (for the literal, then for int64; sweep_rows and scan_far_into took 4 s more that way)
+    n_pairs = np.int64(0)
     for c in range(SWEEP_CHUNKS):
         n_pairs += ws.sw_count[c]
     pi = blk.pi
@@ -489,7 +491,7 @@ def block_pairs(F, P, ws, blk, counters):
     if pi.shape[0] < n_pairs + n + 1024:
         pi = np.empty(2 * (n_pairs + n) + 1024, np.int64)
         pj = np.empty(2 * (n_pairs + n) + 1024, np.int64)
-    m = 0
+    m = np.int64(0)
     for c in range(SWEEP_CHUNKS):
         count = ws.sw_count[c]
         if count <= ws.sw_cap[c]:

@@ -43,8 +43,9 @@ def uniform(key, counter):
 @nb.njit(cache=True)
 def normal_pair(key, counter):
     """Two independent standard normals (Box-Muller) from uniforms ``2 counter`` and ``2 counter + 1``."""
-    u1 = uniform(key, 2 * counter)
-    u2 = uniform(key, 2 * counter + 1)
+    # the counters as uint64, as every other caller passes them: one compiled uniform, not one per integer type
+    u1 = uniform(key, np.uint64(2 * counter))
+    u2 = uniform(key, np.uint64(2 * counter + 1))
     r = math.sqrt(-2.0 * math.log(u1))
     return r * math.cos(2.0 * math.pi * u2), r * math.sin(2.0 * math.pi * u2)
 

@@ -66,6 +66,7 @@ def sample_chunks(c_lo, c_hi, F, I, key, P, uref, vbuf, mbuf, rbuf, bad, lag0, d
     disjoint chunk ranges. Call :func:`finish_batch` afterwards."""
     n = F.shape[0]
     n_species = mbuf.shape[2]
+    nq = mbuf.shape[3]     # NQ, read from the buffer: a loop of constant length is unrolled (compile time)
     n_st = lag0.shape[0]
     ballistic = P[P_BALLISTIC] != 0.0
     oy = P[P_ORIGIN_Y]
@@ -75,7 +76,7 @@ def sample_chunks(c_lo, c_hi, F, I, key, P, uref, vbuf, mbuf, rbuf, bad, lag0, d
         bad[c] = -1
         for b in range(nb_):
             for sp in range(n_species):
-                for q in range(NQ):
+                for q in range(nq):
                     mbuf[c, b, sp, q] = 0.0
                 for st in range(n_st):
                     rbuf[c, b, st, sp] = 0.0
@@ -197,16 +198,20 @@ def finish_batch(I, times, moments, station_y, station_k, uref, r11, vbuf, mbuf,
     n_species = moments.shape[1]
     n_st = station_k.shape[0]
     n_lag = r11.shape[1]
-    for c in range(NCHUNK):
+    # NCHUNK and NQ read from the buffers: loops of constant length are unrolled, which took a third of this
+    # kernel's compile time
+    n_chunk = mbuf.shape[0]
+    nq = mbuf.shape[3]
+    for c in range(n_chunk):
         if bad[c] >= 0:
             return bad[c]
     for b in range(nb_):
         k = k0 + b
         times[k] = k * dt
         for sp in range(n_species):
-            for q in range(NQ):
+            for q in range(nq):
                 acc = 0.0
-                for c in range(NCHUNK):
+                for c in range(n_chunk):
                     acc += mbuf[c, b, sp, q]
                 moments[k, sp, q] = acc
         for st in range(n_st):
@@ -214,7 +219,7 @@ def finish_batch(I, times, moments, station_y, station_k, uref, r11, vbuf, mbuf,
             if lag0[st] >= 0 and lag < n_lag:
                 for sp in range(n_species):
                     acc = 0.0
-                    for c in range(NCHUNK):
+                    for c in range(n_chunk):
                         acc += rbuf[c, b, st, sp]
                     r11[st, lag, sp] = acc
         total = 0.0

@@ -128,6 +128,10 @@ def test_compile_section_lists_kernels_and_a_scene_without_collisions_compiles_n
         partition = [k for k in run["cold"][0]["kernels"] if k.startswith("engine.partition.")]
         assert partition and all(k.endswith("<locals>.<lambda>") for k in partition), partition
     assert "engine.collisions.run_block" in coll["collision_kernels"]
+    # each engine kernel is compiled once, for one signature: numba's compile events count it (a counter started at
+    # a literal 0 in block_pairs compiled sweep_rows, scan_far_into, scan_far, extended and _grow_pairs twice)
+    assert free["compiled_more_than_once"] == {} and coll["compiled_more_than_once"] == {}, \
+        (free["compiled_more_than_once"], coll["compiled_more_than_once"])
     assert free["cold"][0]["kernels"] and free["cold"][0]["compile_s"] > 0
     assert coll["warm"][0]["compile_s"] == 0.0          # the second process loads every kernel from the cache
 

@@ -33,7 +33,7 @@ t2 = time.perf_counter()
 sim.advance(cfg["t_end"])
 sim.statistics(); sim.snapshot(); sim.counters
 t3 = time.perf_counter()
-stack, own = [], {}
+stack, own, times = [], {}, {}
 for ts, ev in rec.buffer:
     f = ev.data["dispatcher"].py_func
     name = f.__module__ + "." + f.__qualname__
@@ -42,10 +42,11 @@ for ts, ev in rec.buffer:
     else:
         nm, start, inner = stack.pop()
         own[nm] = own.get(nm, 0.0) + (ts - start) - inner
+        times[nm] = times.get(nm, 0) + 1
         if stack:
             stack[-1][2] += ts - start
 print("BENCH-JSON " + json.dumps({"import_s": t1 - t0, "build_s": t2 - t1, "advance_s": t3 - t2,
-                                  "compile_s": sum(own.values()), "kernels": own}))
+                                  "compile_s": sum(own.values()), "kernels": own, "compilations": times}))
 """
 
 
@@ -78,6 +79,9 @@ def section_compile(cfg) -> SectionResult:
         wc = stats([w["compile_s"] for w in warm])
         kernels = cold[0]["kernels"]
         collision_kernels = sorted(k for k in kernels if k.startswith(COLLISION_MODULES))
+        # an engine kernel compiled for two signatures in one run is compiled twice: e.g. a counter that starts at a
+        # literal 0 is typed Literal[int](0) first, and every kernel it is passed to is compiled for that too
+        repeated = {k: n for k, n in cold[0]["compilations"].items() if n > 1 and k.startswith("engine.")}
         target = TARGET_COLD_S[coll]
         verdict = "met" if cs["median"] <= target else "not met"
         rows.append([label, f"{fmt_t(cs)} (target ≤ {target:g}: {verdict})", fmt_t(ps), fmt_t(ws), fmt_t(wc),
@@ -86,8 +90,11 @@ def section_compile(cfg) -> SectionResult:
         md.append(f"\n**Kernels compiled, {label}** (own compile time of the first cold run, seconds; "
                   f"{len(kernels)} kernels, {sum(kernels.values()):.1f} s in all)\n")
         md.append(table(["kernel", "own compile s"], [[k, f"{v:.2f}"] for k, v in top]))
+        md.append("\nEngine kernels compiled more than once (for several signatures): "
+                  + (", ".join(f"{k} ({n}x)" for k, n in sorted(repeated.items())) or "none") + ".\n")
         data[label] = {"cold": cold, "warm": warm, "compile": cs, "cold_process": ps, "warm_process": ws,
-                       "collision_kernels": collision_kernels, "target_s": target}
+                       "collision_kernels": collision_kernels, "compiled_more_than_once": repeated,
+                       "target_s": target}
         summary.append([f"copper {label}: compile on a first start, empty numba cache (s)",
                         f"{fmt_t(cs)}; a later start {fmt_t(ws)} s in all"])
     head = (f"Fresh processes running copper ({changes_n['particles']:,} particles, to t = {t_end} s: the kernels "
