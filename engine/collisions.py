@@ -401,13 +401,16 @@ def _excluded(F, p, vel, lag, i, j, periods, span, sigma, ballistic):
 
 
 @nb.njit(cache=True)
-def block_grid(F, P, ws, blk, t0, t1, w0, w1, w2, counters):
-    """After :func:`paths_and_balls`: the block's sizes from the chunks' sums, the main grid over the balls, and the
-    sweep's row chunks with room for their pairs. Returns (ok, Block); not ok: the block is too long for the
-    periodic box (build a shorter one)."""
+def block_grid(F, P, g, cen, extent, sums, row_lo, sw_off, sw_cap, sw_i, sw_j, scal, t0, t1, w0, w1, w2, counters):
+    """After :func:`paths_and_balls`: the block's sizes from the chunks' sums, the main grid ``g`` over the balls
+    (Workspace.cen, .extent), and the sweep's row chunks (Workspace.row_lo, .sw_off, .sw_cap) with room for their
+    pairs in sw_i, sw_j (Block's). Returns (ok, sw_i, sw_j), grown if need be; not ok: the block is too long for
+    the periodic box (build a shorter one).
+
+    The arrays come one by one, not as the Workspace and Block: a kernel called with those NamedTuples (some 60
+    arrays) costs about 0.6 s more to compile, and returning a Block 0.3 s more."""
     n = F.shape[0]
     periods = P[P_PERIODS:P_PERIODS + 3]
-    sums = ws.sums
     r_sum = 0.0
     r_max = 0.0
     d_max = 0.0
@@ -417,17 +420,15 @@ def block_grid(F, P, ws, blk, t0, t1, w0, w1, w2, counters):
         d_max = max(d_max, sums[ch, 5])
     for c in range(3):
         if periods[c] > 0.0 and d_max + 2.0 * r_max > 0.45 * periods[c]:
-            return False, blk
+            return False, sw_i, sw_j
     counters[C_BLOCKS] += 1
     r_cell = min(r_max, FAST_RESERVE * r_sum / n)
     # the grid: cells at least d_max + 2 r_cell wide
-    g = ws.grid
-    build_grid(g, ws.cen, ws.extent, d_max + 2.0 * r_cell, periods)
+    build_grid(g, cen, extent, d_max + 2.0 * r_cell, periods)
     # the half-stencil sweep in chunks of (x, y) rows holding about equal numbers of particles, each into its own part
     # of one buffer (about 6 pairs a particle; a chunk that needs more is swept again by block_pairs)
     n2 = g.ncell[2]
     n_rows = g.ncell[0] * g.ncell[1]
-    row_lo = ws.row_lo
     row_lo[0] = 0
     r = 0
     for c in range(1, SWEEP_CHUNKS):
@@ -438,17 +439,14 @@ def block_grid(F, P, ws, blk, t0, t1, w0, w1, w2, counters):
     row_lo[SWEEP_CHUNKS] = n_rows
     total = 0
     for c in range(SWEEP_CHUNKS):
-        ws.sw_off[c] = total
+        sw_off[c] = total
         cap = 6 * (g.cell_start[row_lo[c + 1] * n2] - g.cell_start[row_lo[c] * n2]) + 256
-        ws.sw_cap[c] = cap
+        sw_cap[c] = cap
         total += cap
-    ws.sw_off[SWEEP_CHUNKS] = total
-    sw_i = blk.sw_i
-    sw_j = blk.sw_j
+    sw_off[SWEEP_CHUNKS] = total
     if sw_i.shape[0] < total:
         sw_i = np.empty(2 * total, np.int64)
         sw_j = np.empty(2 * total, np.int64)
-    scal = blk.scal
     scal[0] = t0
     scal[1] = t1
     scal[2] = d_max
@@ -457,8 +455,7 @@ def block_grid(F, P, ws, blk, t0, t1, w0, w1, w2, counters):
     scal[5] = w1
     scal[6] = w2
     scal[7] = r_max
-    return True, Block(blk.pi, blk.pj, blk.nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver,
-                       blk.big, sw_i, sw_j, blk.tc, blk.its, blk.ht, blk.hd, blk.scal, blk.ints)
+    return True, sw_i, sw_j
 
 
 @nb.njit(cache=True, nogil=True, _nrt=False)
@@ -607,39 +604,37 @@ def predict_chunks(c_lo, c_hi, F, P, pi, pj, n_pairs, p, vel, lag, t0, t1, tc, i
 
 
 @nb.njit(cache=True)
-def block_queue(F, I, ws, blk, counters):
-    """After :func:`predict_chunks`: the first contacts and the particles' own events before the block's end in the
-    event queue, in pair order (the same queue on any number of threads). Returns the Block."""
+def block_queue(F, I, pi, pj, tc, its, ht, hd, scal, ints, mv_head, mv_used, counters):
+    """After :func:`predict_chunks`: the first contacts (tc, its of the candidate pairs pi, pj) and the particles'
+    own events before the block's end in the event queue ht, hd, in pair order (the same queue on any number of
+    threads); the replaced balls of the last block leave Workspace.mv_head. Returns the queue (ht, hd), grown if
+    need be (the arrays come one by one for the compile time, see :func:`block_grid`)."""
     n = F.shape[0]
-    t1 = blk.scal[1]
-    n_pairs = blk.ints[6]
-    ht = blk.ht
-    hd = blk.hd
+    t1 = scal[1]
+    n_pairs = ints[6]
     need = 2 * n_pairs + n + 1024
     if ht.shape[0] < need:
         ht = np.empty(need)
         hd = np.empty((need, 5), np.int64)
     hn = np.int64(0)
     for q in range(n_pairs):
-        if blk.its[q] == EXCLUDED:
+        if its[q] == EXCLUDED:
             counters[C_EXCLUDED] += 1
         else:
-            hn = _queue_contact(blk.tc[q], blk.its[q], blk.pi[q], blk.pj[q], t1, I, counters, ht, hd, hn)
+            hn = _queue_contact(tc[q], its[q], pi[q], pj[q], t1, I, counters, ht, hd, hn)
     for i in range(n):
         t_own = min(F[i, T_EDDY], F[i, T_REFRESH])
         if t_own < t1:
             hn = heap_push(ht, hd, hn, t_own, np.int64(KIND_OWN), i, np.int64(-1), I[i, STAMP], np.int64(0))
-    ints = blk.ints
     # the replaced balls of the last block leave the cells they were entered in
     for q in range(ints[4]):
-        ws.mv_head[ws.mv_used[q]] = -1
+        mv_head[mv_used[q]] = -1
     ints[0] = hn
     ints[1] = 0
     ints[2] = 0
     ints[4] = 0
     ints[5] = 0
-    return Block(blk.pi, blk.pj, blk.nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big,
-                 blk.sw_i, blk.sw_j, blk.tc, blk.its, ht, hd, blk.scal, blk.ints)
+    return ht, hd
 
 
 @nb.njit(cache=True)
@@ -989,9 +984,12 @@ class Collider:
         threaded = n >= PARALLEL_PARTICLES
         run_chunks(paths_and_balls, NCHUNK, F, phys, t, span, w0, w1, w2, ws.p, ws.vel, ws.lag, ws.cen, ws.reserve,
                    ws.extent, ws.sums, threaded=threaded)
-        ok, blk = block_grid(F, phys, ws, self.block, t, t + span, w0, w1, w2, self.counters)
+        blk = self.block
+        ok, sw_i, sw_j = block_grid(F, phys, ws.grid, ws.cen, ws.extent, ws.sums, ws.row_lo, ws.sw_off, ws.sw_cap,
+                                    blk.sw_i, blk.sw_j, blk.scal, t, t + span, w0, w1, w2, self.counters)
         if not ok:
             return False
+        blk = blk._replace(sw_i=sw_i, sw_j=sw_j)
         # the frame of the next block's balls: this block's mean velocity
         self.frame = tuple(float(x) for x in ws.sums[:, :3].sum(axis=0) / n)
         g = ws.grid
@@ -1007,7 +1005,9 @@ class Collider:
             return False
         run_chunks(predict_chunks, NCHUNK, F, phys, blk.pi, blk.pj, blk.ints[6], ws.p, ws.vel, ws.lag, t, t + span,
                    blk.tc, blk.its, threaded=blk.ints[6] >= PARALLEL_PAIRS)
-        self.block = block_queue(F, I, ws, blk, self.counters)
+        ht, hd = block_queue(F, I, blk.pi, blk.pj, blk.tc, blk.its, blk.ht, blk.hd, blk.scal, blk.ints, ws.mv_head,
+                             ws.mv_used, self.counters)
+        self.block = blk._replace(ht=ht, hd=hd)
         return True
 
     def log(self):
