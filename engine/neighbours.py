@@ -8,7 +8,8 @@ cells that a ball of the search radius touches. A periodic dimension with fewer 
 there are measured by their minimum image); the grid holds at most 8N + 64 cells (wider cells otherwise).
 
 The grid is a workspace allocated once for N particles (:func:`new_grid`) and rebuilt in place
-(:func:`build_grid`); :func:`pairs_within` is the same search in one call, for tests and benchmarks.
+(:func:`build_grid`); :func:`pairs_within` is the same search in one call, for tests, benchmarks and the
+release's overlap check.
 """
 
 import math
@@ -492,13 +493,21 @@ def scan_far_into(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xy
     return pi, pj, m
 
 
-@nb.njit(cache=True)
 def pairs_within(p, extent, periods):
     """All pairs (i < j order as found) with |p_j - p_i| <= extent_i + extent_j (minimum image): (pi, pj) arrays.
 
-    p (N, 3) m; extent (N,) m; periods (3,) m, 0 = open. Cells are sized for the largest extent."""
+    p (N, 3) m; extent (N,) m; periods (3,) m, 0 = open. Cells are sized for the largest extent. From Python: the
+    grid is made here (compiled code calls :func:`pairs_in_grid` with :func:`new_grid_nb`), so that a run that
+    never calls it from compiled code does not compile new_grid_nb (about 1.4 s)."""
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    return pairs_in_grid(new_grid(p.shape[0]), p, np.ascontiguousarray(extent, dtype=np.float64),
+                         np.ascontiguousarray(periods, dtype=np.float64))
+
+
+@nb.njit(cache=True)
+def pairs_in_grid(g, p, extent, periods):
+    """:func:`pairs_within` with the grid ``g`` given (room for N points)."""
     n = p.shape[0]
-    g = new_grid_nb(n)
     e_max = 0.0
     for i in range(n):
         e_max = max(e_max, extent[i])

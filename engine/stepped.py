@@ -40,7 +40,7 @@ from .events import next_refresh, own_event
 from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CONTACT_DURATION, P_DRAG_MODE, P_NU, P_PERIODS,
                      P_RECORD, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
 from .motion import move_to, path_weights, set_drag
-from .neighbours import extended, k_nearest, minimum_image, pairs_within
+from .neighbours import extended, k_nearest, minimum_image, new_grid_nb, pairs_in_grid
 from .params import parse_neighbour_rule
 from .sampling import finish_batch, sample_chunks, start_batch
 from .stats import NCHUNK
@@ -135,7 +135,7 @@ def step_pairs(F, P, t, dt, kind, value, xb, ub, tb, counters):
                         pj[m] = i
                         m += 1
     elif kind == 2:
-        pi, pj = pairs_within(xb, np.full(n, 0.5 * value * d_max), periods)
+        pi, pj = pairs_in_grid(new_grid_nb(n), xb, np.full(n, 0.5 * value * d_max), periods)
         m = pi.shape[0]
     else:
         # reach: i and j can meet on their straight lines within the step only if |x_j - x_i| <= r_i + r_j +
@@ -148,14 +148,14 @@ def step_pairs(F, P, t, dt, kind, value, xb, ub, tb, counters):
             for c in range(3):
                 v2 += (ub[i, c] - w[c]) ** 2
             ext[i] = 0.5 * F[i, DIAMETER] * (1.0 + 1e-9) + math.sqrt(v2) * dt
-        pi, pj = pairs_within(xb, ext, periods)
+        pi, pj = pairs_in_grid(new_grid_nb(n), xb, ext, periods)
         m = pi.shape[0]
     counters[S_PAIRS] += m
     # overlaps at the step start: contacts that an earlier step missed (every pair within sigma, whatever the rule;
     # a radius rule's pairs hold them all, as its radius is at least the largest diameter)
     deepest = 0.0
     if kind == 1:
-        oi, oj = pairs_within(xb, 0.5 * F[:, DIAMETER], periods)
+        oi, oj = pairs_in_grid(new_grid_nb(n), xb, 0.5 * F[:, DIAMETER], periods)
     else:
         oi = pi[:m]
         oj = pj[:m]
