@@ -33,7 +33,7 @@ t2 = time.perf_counter()
 sim.advance(cfg["t_end"])
 sim.statistics(); sim.snapshot(); sim.counters
 t3 = time.perf_counter()
-stack, own, times = [], {}, {}
+stack, own, count = [], {}, {}
 for ts, ev in rec.buffer:
     f = ev.data["dispatcher"].py_func
     name = f.__module__ + "." + f.__qualname__
@@ -42,11 +42,11 @@ for ts, ev in rec.buffer:
     else:
         nm, start, inner = stack.pop()
         own[nm] = own.get(nm, 0.0) + (ts - start) - inner
-        times[nm] = times.get(nm, 0) + 1
+        count[nm] = count.get(nm, 0) + 1
         if stack:
             stack[-1][2] += ts - start
 print("BENCH-JSON " + json.dumps({"import_s": t1 - t0, "build_s": t2 - t1, "advance_s": t3 - t2,
-                                  "compile_s": sum(own.values()), "kernels": own, "compilations": times}))
+                                  "compile_s": sum(own.values()), "kernels": own, "compilations": count}))
 """
 
 
