@@ -111,6 +111,27 @@ def test_step_play_pause_and_reset(make_app):
     assert app._plots.n_rows == 1 and app._plots.ts.data["t"] == [0.0]
 
 
+def test_worker_says_when_each_frame_is_ready(make_app):
+    """A served page takes frames when the worker says one is ready (instead of polling): every call of
+    ``on_frame`` finds a new frame to take, none is taken twice, and playing for a while makes many of them. Compared
+    against what the worker itself numbers (each frame's seq), not against the page."""
+    app = make_app(particles=300, speed=200.0)
+    app.wait_for_frame(60)
+    taken = []
+    app.worker.on_frame = lambda: taken.append(app.worker.take())
+    app.play()
+    end = time.monotonic() + 60
+    while len(taken) < 8 and time.monotonic() < end:
+        time.sleep(0.05)
+    app.pause()
+    app.worker.on_frame = None
+    assert len(taken) >= 8, f"only {len(taken)} frames announced in 60 s of playing"
+    assert all(f is not None for f in taken), "on_frame was called with no frame to take"
+    seqs = [f.seq for f in taken]
+    assert seqs == sorted(set(seqs)), f"frames taken twice or out of order: {seqs}"
+    assert any(f.running and f.time > 0 for f in taken)
+
+
 def test_plots_equal_the_engine_statistics(make_app):
     """The plotted <X²>, <u_p²> (cm², cm²/s²) and R11 equal the engine's statistics at the same times: the plot data
     are the engine's numbers converted to plot units (so compared to 1e-12 relative), and R11 of a station appears

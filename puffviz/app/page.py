@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 import weakref
 
@@ -49,7 +50,8 @@ from .worker import (COMPARE_CHOICES, DEFAULT_SCENE, MAX_SPEED, RATE_WINDOW, VIE
 log = logging.getLogger("puffviz.app")
 
 TAB_GONE_MS = 300               # a session without its tab's connection this long: the tab has closed
-PULL_PERIOD_MS = 10            # the page takes the latest frame this often (three times the frame rate)
+WATCH_PERIOD_MS = 100           # a served page looks for its closed tab (and any frame not yet taken) this often
+PULL_PERIOD_MS = 10             # a notebook's page takes the latest frame this often (three times the frame rate)
 PLOT_PERIOD = 0.25             # s: the plots follow the picture at most this often while running (and at every
                                # pause, end and new run): a plot redraw costs the browser more than a picture
 MAX_PARTICLES = 100_000
@@ -135,6 +137,8 @@ class PuffApp(pn.viewable.Viewer):
         self._progress_text = None
         self._callback = None
         self._doc = None                # the served document (its session tells whether the tab is still there)
+        self._push_lock = threading.Lock()
+        self._push_pending = False      # a refresh for a new frame is scheduled on the server's event loop
         self._connected = False         # whether the tab's connection has been seen
         self._closed = False
         self.frames_shown = 0
@@ -190,6 +194,7 @@ class PuffApp(pn.viewable.Viewer):
     def close(self, *_) -> None:
         """Stop the worker and the page's callback (the tab is gone)."""
         self._closed = True
+        self.worker.on_frame = None
         if self._callback is not None:
             try:
                 self._callback.stop()
@@ -315,9 +320,17 @@ class PuffApp(pn.viewable.Viewer):
             return
         if pn.state.curdoc is None and not _in_notebook():
             return      # plain Python (no server, no notebook): the caller refreshes by hand
-        self._callback = pn.state.add_periodic_callback(self.refresh, period=PULL_PERIOD_MS)
-        self._callback.log = False
         self._doc = pn.state.curdoc
+        served = getattr(self._doc, "session_context", None) is not None    # its session comes after the page
+        if served:
+            # the worker says when a frame is ready, and the page takes it on the server's next tick. Polling
+            # every PULL_PERIOD_MS instead cost the server about 1.9 ms of CPU a poll (bokeh's and panel's callback
+            # machinery, whatever the callback does): 19 % of a core for each open tab, even a paused one, against
+            # 2 % with the watch callback alone (bench section app)
+            self.worker.on_frame = self._frame_ready
+        self._callback = pn.state.add_periodic_callback(self.refresh,
+                                                        period=WATCH_PERIOD_MS if served else PULL_PERIOD_MS)
+        self._callback.log = False
         try:
             pn.state.on_session_destroyed(self.close)
         except Exception:  # noqa: BLE001 - a notebook has no session to destroy; close() stops it by hand
@@ -343,11 +356,30 @@ class PuffApp(pn.viewable.Viewer):
         """The server's session of this page (bokeh's ServerSession), or None (a notebook, or plain Python)."""
         return getattr(getattr(self._doc, "session_context", None), "session", None)
 
+    def _frame_ready(self) -> None:
+        """The worker has a new frame (called on its thread): refresh on the server's next tick, once however many
+        frames come before it (the refresh takes the latest). Bokeh allows this one call from any thread."""
+        with self._push_lock:
+            if self._push_pending or self._closed:
+                return
+            self._push_pending = True
+        try:
+            self._doc.add_next_tick_callback(self._pushed)
+        except Exception:  # noqa: BLE001 - the session is being torn down; the watch callback stops the page
+            with self._push_lock:
+                self._push_pending = False
+
+    def _pushed(self) -> None:
+        with self._push_lock:
+            self._push_pending = False      # a frame that comes during this refresh schedules the next one
+        if not self._closed:
+            self.refresh()
+
     def _tab_gone(self) -> bool:
         """Whether the tab of this page has closed: its session had a connection and has had none for TAB_GONE_MS.
 
         Bokeh discards such a session itself, but only at a moment when no callback of it waits for the document,
-        which a page refreshed every PULL_PERIOD_MS on a busy server rarely is: the worker of a closed tab ran on for
+        which a page refreshed at every frame on a busy server rarely is: the worker of a closed tab ran on for
         seconds. A session that has not connected yet (the page still loading) is not gone."""
         session = self._session()
         if session is None:

@@ -254,6 +254,7 @@ class PuffWorker:
         self._new_camera = True
         self._redraw = False
         self._gil_kind = "free"
+        self.on_frame = None         # called (from the worker or drawing thread) when a new frame is ready to take
         self.canvas = gl.service().canvas()
         _WORKERS.add(self)
         self.thread = threading.Thread(target=self._loop, name="puffviz-worker", daemon=True)
@@ -299,6 +300,11 @@ class PuffWorker:
         with self._lock:
             frame, self._latest = self._latest, None
         return frame
+
+    def _frame_ready(self) -> None:
+        notify = self.on_frame
+        if notify is not None:
+            notify()
 
     @property
     def running(self) -> bool:
@@ -473,6 +479,7 @@ class PuffWorker:
             self._shown_running = False
             self._redraw = False
             self._latest = frame
+        self._frame_ready()
 
     def _new_run(self, run: RunConfig, view_cfg: ViewConfig) -> None:
         self._last_run = run
@@ -597,6 +604,7 @@ class PuffWorker:
                           timing=dict(times, simulate_s=sim_s))
             with self._lock:
                 self._latest = frame
+            self._frame_ready()
 
         self.canvas.draw(gl.DrawJob(self._view_key_for(scene, labels), self._make_view(scene, labels), apply,
                                     snapshots, finish, reset_camera=reset, quality=JPEG_QUALITY))

@@ -14,7 +14,8 @@ Playwright, headless (:mod:`.browser`), on the same machine. From what the page 
 - first picture after typing 100,000 particles (from the key press to the picture of the new run);
 - control latency: from the browser's input event (a click or key press) to the first readout that shows the
   change applied (camera azimuth, colour, pause, play), while running;
-- plot lag: for each new readout time t, the wall time until the plot holds every statistics sample up to t.
+- plot lag: for each new readout time t, the wall time until the plot holds every statistics sample up to t;
+- the server's CPU time while one tab shows a paused run: what each open tab of a class costs when idle.
 
 Why streamed frames: each frame is one JPEG rendered on the server, whatever the particle count. Panel's vtk.js pane
 (``pn.pane.VTK``, which orbits in the browser itself) re-sends the whole scene on every update and reached about
@@ -30,7 +31,8 @@ import time
 import numpy as np
 
 from ..scenes import load_scene
-from .browser import PageProbe, ServedApp, chromium_executable, click, launch_chromium, pause, press_play
+from .browser import (PageProbe, ServedApp, chromium_executable, click, cpu_seconds, launch_chromium, pause,
+                      press_play)
 from .framework import SectionResult, load_average, subprocess_run, table
 
 TARGET_FPS = 30.0                  # view updates per second at 12,800 particles with collisions
@@ -44,6 +46,7 @@ TARGET_PACE = 0.5                  # the app's simulated rate over the batch eng
 TARGET_LATENCY_S = 0.5
 TARGET_PLOT_LAG_S = 1.0
 LARGE = 100_000
+IDLE_S = 10.0                      # s of a paused tab over which the server's CPU time is measured
 
 
 def warm_engine() -> None:
@@ -234,7 +237,24 @@ def measure_running(seconds: float, log=print, quick: bool = False) -> dict:
         log(f"  app: {large:,} particles: first picture {out['first_large_s']:.2f} s, "
             f"{out['large']['view_updates_per_s']:.1f} view updates/s")
         page.close()
+        out["paused_tab_cpu"] = paused_tab_cpu(server, browser, f"particles={n_default}&collisions=false")
+        log(f"  app: one paused tab costs the server {out['paused_tab_cpu']:.1%} of a core")
     return out
+
+
+def paused_tab_cpu(server: ServedApp, browser, query: str, seconds: float = IDLE_S) -> float:
+    """The server's CPU time per wall second while one tab shows a paused run (and the other tabs have closed):
+    what each open tab of a class costs the server while nobody presses anything."""
+    page = browser.new_page(viewport={"width": 1600, "height": 1100})
+    page.goto(server.url(query))
+    probe = PageProbe(page)
+    probe.wait_readout(lambda r: r["seq"] >= 1 and r["status"] == "paused", timeout=120)
+    time.sleep(3.0)           # the sessions of closed tabs are discarded and their workers stop (within 3 s)
+    c0, w0 = cpu_seconds(server.proc.pid), time.perf_counter()
+    time.sleep(seconds)
+    share = (cpu_seconds(server.proc.pid) - c0) / (time.perf_counter() - w0)
+    page.close()
+    return share
 
 
 def section_app(cfg):
@@ -278,6 +298,7 @@ def section_app(cfg):
     first = med(lambda r: r["first_frame_s"])
     watch = med(lambda r: r["watch_whole_s"])
     lag = med(lambda r: r["plot_lag_s"]["max"])
+    idle = med(lambda r: 100.0 * r["paused_tab_cpu"])
     b = (float(np.median(batch)), float(np.min(batch)), float(np.max(batch)))
     pace = watch[0] and b[0] / watch[0]
     n_large = runs[0]["large_particles"]
@@ -298,7 +319,9 @@ def section_app(cfg):
             ["first frame after starting the server, warm cache (s)", fmt(first, 1),
              f"<= {TARGET_FIRST_FRAME_S:g} s: {verdict(first[2] <= TARGET_FIRST_FRAME_S)}"],
             ["plot lag behind the 3-D view, worst of a run (s)", fmt(lag, 3),
-             f"<= {TARGET_PLOT_LAG_S:g} s: {verdict(lag[2] <= TARGET_PLOT_LAG_S)}"]]
+             f"<= {TARGET_PLOT_LAG_S:g} s: {verdict(lag[2] <= TARGET_PLOT_LAG_S)}"],
+            ["the server's CPU while one tab shows a paused run (% of a core)", fmt(idle, 1),
+             "no target: a class multiplies it by its tabs"]]
     for name, target in (("collisions off", TARGET_COLD_FREE_S), ("collisions on", TARGET_COLD_COLLISIONS_S)):
         if name in cold:
             c = cold[name]

@@ -56,6 +56,16 @@ def launch_chromium():
             browser.close()
 
 
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user and system, s) a process has used so far, from /proc (Linux); NaN where there is none."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 class ServedApp:
     """The app served in a child process on a free port: ``puffviz app``, or ``panel serve APP_FILE`` when
     ``app_file`` is given (e.g. the checkout's apps/puff.py); ``url(query)`` for the page.
