@@ -24,6 +24,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 
 JOBS = ("free", "collisions")          # runs without collisions, runs with them
 JOB_TITLES = {"free": "runs without collisions", "collisions": "runs with collisions"}
@@ -33,6 +34,7 @@ _STATE = {}                            # job -> dict(state, compiled, started, f
 _PROCS = {}
 _DONE = {job: threading.Event() for job in JOBS}
 _STOPPING = threading.Event()          # no further child is started
+_WAKE = weakref.WeakSet()              # events set whenever a job finishes (the waiting workers' wake-ups)
 
 
 def start(jobs=JOBS, env: dict | None = None) -> None:
@@ -81,7 +83,6 @@ def _run_child(job: str, extra_env: dict) -> None:
     with _LOCK:
         _PROCS[job] = proc
         _STATE[job]["state"] = "compiling"
-    ok = False
     for line in proc.stdout:
         try:
             msg = json.loads(line)
@@ -93,14 +94,15 @@ def _run_child(job: str, extra_env: dict) -> None:
             if "total" in msg:
                 _STATE[job]["total"] = int(msg["total"])
         if msg.get("ready"):
-            ok = True
+            # every kernel of the job is compiled and written to the cache (numba writes each as it is compiled):
+            # the runs need not wait for the child's interpreter to shut down (0.4 s), nor the next child
+            _finish(job, None)
+            threading.Thread(target=proc.communicate, name="puffviz-warmup-reap", daemon=True).start()
+            return
     err = proc.stderr.read()
     rc = proc.wait()
-    if ok and rc == 0:
-        _finish(job, None)
-    else:
-        last = err.strip().splitlines()[-1] if err.strip() else f"exit status {rc}"
-        _finish(job, f"compiling failed ({last})")
+    last = err.strip().splitlines()[-1] if err.strip() else f"exit status {rc}"
+    _finish(job, f"compiling failed ({last})")
 
 
 def _finish(job: str, error: str | None) -> None:
@@ -110,7 +112,16 @@ def _finish(job: str, error: str | None) -> None:
         s["error"] = error
         s["finished"] = time.monotonic()
         _PROCS.pop(job, None)
+        wake = list(_WAKE)
     _DONE[job].set()
+    for event in wake:
+        event.set()
+
+
+def wake_on_finish(event: threading.Event) -> None:
+    """Set ``event`` whenever a job finishes (a worker waiting for kernels sleeps on its own wake-up event)."""
+    with _LOCK:
+        _WAKE.add(event)
 
 
 def job_for(collisions: bool) -> str:

@@ -508,6 +508,7 @@ class PuffWorker:
         jobs = run.jobs()
         if warmup.pending(jobs):
             # a fresh machine: show the released puff and the progress of the compile until the kernels are ready
+            warmup.wake_on_finish(self._wake)
             release = None
             try:
                 release = _Release(scene)
@@ -519,7 +520,7 @@ class PuffWorker:
                         return          # the settings changed while waiting: build those instead
                 if release is not None and not self.canvas.busy:
                     self._draw([release] * len(labels), view_cfg, progress=warmup.describe(jobs))
-                self._wake.wait(0.25)
+                self._wake.wait(0.25)       # the progress line's period; a job that finishes wakes it at once
                 self._wake.clear()
             if self._stop.is_set():
                 return
