@@ -139,6 +139,7 @@ class PuffApp(pn.viewable.Viewer):
         self._doc = None                # the served document (its session tells whether the tab is still there)
         self._push_lock = threading.Lock()
         self._push_pending = False      # a refresh for a new frame is scheduled on the server's event loop
+        self._figures_for = None        # the run whose new figures are scheduled for the next tick
         self._connected = False         # whether the tab's connection has been seen
         self._closed = False
         self.frames_shown = 0
@@ -391,7 +392,8 @@ class PuffApp(pn.viewable.Viewer):
 
     def refresh(self) -> Frame | None:
         """Put the worker's latest frame on the page: the picture and readouts, and (at most every PLOT_PERIOD while
-        running, and at once at a pause, the end or a new run) the new plot data, in one message."""
+        running, and at once at a pause, the end or a new run) the new plot data, in one message. A new run whose
+        plots need new figures gets them in a message of their own (see :meth:`_figures_later`)."""
         if self._tab_gone():
             log.info("session tab gone at %.3f (wall clock)", time.time())
             self.close()
@@ -413,7 +415,7 @@ class PuffApp(pn.viewable.Viewer):
                 self.progress.object = frame.progress or ""
                 self.progress.visible = frame.progress is not None
             plots_due = False
-            if frame.statistics is not None:
+            if frame.statistics is not None and not self._figures_later(frame):
                 if frame.run_id != self._shown_run:
                     self._new_plots(frame)
                     plots_due = True
@@ -444,12 +446,44 @@ class PuffApp(pn.viewable.Viewer):
         self.frames_shown += 1
         return frame
 
+    @staticmethod
+    def _layout_of(frame: Frame) -> tuple:
+        """What decides the plots' figures (a run with the same layout reuses them)."""
+        lag = frame.statistics[0].lag
+        return (frame.gas is not None, tuple(frame.labels), tuple(frame.species), tuple(frame.stations),
+                float(lag[-1]) if len(lag) else 0.0)
+
+    def _figures_later(self, frame: Frame) -> bool:
+        """Whether a served page leaves this frame's plots for later, because they need new figures: the picture
+        goes out first, and the figures (serialised by the server and built by the browser, about half a second of
+        each on a first start, which held back the pictures behind them) follow on the next tick. A run about to
+        play waits for its first picture at t > 0, so that the page shows it playing before the figures come."""
+        if frame.run_id == self._shown_run or self._session() is None:
+            return False
+        if self._plots is not None and self._layout_of(frame) == self._plots_key:
+            return False        # the same figures, emptied: cheap
+        if self._figures_for == frame.run_id:
+            return True         # already scheduled
+        if frame.running and not frame.time > 0:
+            return True         # a run about to play: its first picture at t > 0 goes out before the figures
+        self._figures_for = frame.run_id
+        self._doc.add_next_tick_callback(self._late_figures)
+        return True
+
+    def _late_figures(self) -> None:
+        run, self._figures_for = self._figures_for, None
+        frame = self._frame
+        if self._closed or frame is None or frame.statistics is None or frame.run_id != run:
+            return              # a newer run is on the page: its own refresh makes its plots
+        with pn.io.hold():
+            self._new_plots(frame)
+            self._plots.update(frame, self._sl_points)
+            self._plots_at = time.perf_counter()
+
     def _new_plots(self, frame: Frame) -> None:
         """The plots of a new run: the same figures emptied when the layout is the same (a restart keeps the page's
         models, so nothing piles up in the document), new ones otherwise."""
-        lag = frame.statistics[0].lag
-        key = (frame.gas is not None, tuple(frame.labels), tuple(frame.species), tuple(frame.stations),
-               float(lag[-1]) if len(lag) else 0.0)
+        key = self._layout_of(frame)
         if self._plots is not None and key == self._plots_key:
             self._plots.reset()
             self._shown_run = frame.run_id
