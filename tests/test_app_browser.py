@@ -34,15 +34,19 @@ SMALL = "scene=classroom-puff&particles=600&speed=20"   # 42 s for the whole puf
 def server(warm_engine):
     import panel as pn
 
+    from puffviz.app.serve import SESSION_CHECK_MS, SESSION_LIFETIME_MS
+
     port = free_port()
     srv = pn.serve({"puff": str(APP_FILE)}, port=port, address="127.0.0.1", threaded=True, show=False,
-                   websocket_origin=f"127.0.0.1:{port}", check_unused_sessions_milliseconds=500,
-                   unused_session_lifetime_milliseconds=500)
+                   websocket_origin=f"127.0.0.1:{port}", check_unused_sessions_milliseconds=SESSION_CHECK_MS,
+                   unused_session_lifetime_milliseconds=SESSION_LIFETIME_MS)
     deadline = time.monotonic() + 30
     import urllib.request
     while True:
         try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/puff?{SMALL}", timeout=10).read()
+            # a session that never connects (Bokeh discards it later): a particle count no test looks for
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/puff?scene=classroom-puff&particles=299",
+                                   timeout=10).read()
             break
         except OSError:
             if time.monotonic() > deadline:

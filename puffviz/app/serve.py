@@ -31,10 +31,13 @@ URL_PARAMETERS = {"scene": "scene", "particles": "particles", "collisions": "col
                   "speed": "speed", "color_by": "color_by", "playing": "play"}
 ROUTE = "puff"
 TITLE = "puffviz"
-# a closed tab is noticed within about a second, which stops that tab's worker (Bokeh's defaults take up to ~30 s,
-# during which a playing tab would go on computing)
-SESSION_CHECK_MS = 500
-SESSION_LIFETIME_MS = 500
+# Bokeh discards a session that has had no connection for SESSION_LIFETIME_MS, checking every SESSION_CHECK_MS. A
+# new session has none until its page has loaded its scripts and connected: on a busy first start that took
+# seconds, and with 500 ms the session was discarded before it connected, so that the page started over in a
+# second session (2.3 s later with a cold cache, 4.4 s with a warm one). A closed tab's worker does not wait for
+# this: the page stops it itself within half a second (PuffApp._tab_gone).
+SESSION_CHECK_MS = 1_000
+SESSION_LIFETIME_MS = 15_000
 
 
 def url_settings(query: dict) -> tuple:

@@ -21,9 +21,8 @@ import numpy as np
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-# with ``panel serve``: sessions whose tab has closed are destroyed (and their worker stopped) within about a
-# second (``puffviz app`` sets the same itself)
-SESSION_FLAGS = ["--check-unused-sessions", "500", "--unused-session-lifetime", "500"]
+# with ``panel serve``: Bokeh's session lifetimes as ``puffviz app`` sets them (see puffviz.app.serve)
+SESSION_FLAGS = ["--check-unused-sessions", "1000", "--unused-session-lifetime", "15000"]
 
 
 def chromium_executable() -> str | None:
