@@ -109,8 +109,10 @@ def url_query(app: PuffApp) -> dict:
 
 
 def prepare() -> None:
-    """Start compiling the engine's kernels in the background (once per process; see :mod:`.warmup`)."""
+    """Start compiling the engine's kernels in the background (once per process; see :mod:`.warmup`), and warm
+    the drawing thread with a throwaway picture (:func:`.worker.warm_drawing`)."""
     warmup.start()
+    worker.warm_drawing()
 
 
 def shutdown() -> None:

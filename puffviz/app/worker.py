@@ -56,9 +56,12 @@ DEFAULT_SCENE = "copper"
 COMPARE_CHOICES = ("no-collisions,independent", "no-collisions,coherent", "independent,coherent")
 RATE_WINDOW = 2.0              # s of wall time over which frame, event and simulation rates are measured
 ENGINE_THREADS = 1             # engine threads per session (numba's count for the worker thread)
+WARM_PARTICLES = 50            # the throwaway picture of warm_drawing: particles and pixels
+WARM_SIZE = (64, 48)
 LARGE_PUFF = 40_000            # particles per puff above which they are drawn as flat points (cheaper than spheres)
 
 _WORKERS = weakref.WeakSet()
+_WARM_LOCK = threading.Lock()
 log = logging.getLogger("puffviz.app")
 _HOLDS_GIL = {}                # compile job ("free", "collisions") -> does its engine hold the GIL while advancing?
 PROBE_MIN_WALL = 0.015         # s: a slice at least this long tells whether the engine holds the GIL
@@ -651,6 +654,33 @@ class PuffWorker:
                                               collisions_per_s=c_rate, sim_speed=sim_speed, running=running,
                                               finished=self._finished, gas=gas,
                                               full_speed=speed * 1e3 >= MAX_SPEED))
+
+
+_WARMED = []
+
+
+def warm_drawing() -> None:
+    """Draw one small throwaway picture on the drawing thread, once per process (the server calls this when it
+    starts): the process's first view pays for the first use of VTK and its off-screen context, 2.6 s on the
+    project's machine, after which the copper scene's view is made and drawn in 0.25 s. A visitor's first picture
+    then need not wait for it. A failure here is left to the visitor's own picture to report."""
+    with _WARM_LOCK:
+        if _WARMED:
+            return
+        _WARMED.append(True)
+    scene = load_scene(DEFAULT_SCENE).with_changes(particles=WARM_PARTICLES)
+    canvas = gl.service().canvas()
+
+    def make():
+        from ..render.view import PuffView
+        return PuffView(scene, size=WARM_SIZE, labels=["warm-up"], n_particles=WARM_PARTICLES)
+
+    def finish(jpeg, error, times):
+        canvas.close()
+        if error is not None:
+            log.info("warming the drawing thread failed: %s", error)
+
+    canvas.draw(gl.DrawJob(("warm-up",), make, lambda view: None, [_Release(scene)], finish))
 
 
 def live_workers() -> list:
