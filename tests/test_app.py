@@ -1,8 +1,8 @@
 """The app object (puffviz.app.PuffApp) without a browser: controls reaching the engine, play/pause/step/reset,
 compare mode, plots against the engine's statistics, bad input and failing steps; and the served app file.
 
-The app's worker thread runs as in a session; the tests take frames with ``wait_for_frame`` (what the page's
-periodic callback does). Small puffs (300-800 particles of the classroom scene) keep each test to a few seconds.
+The app's worker thread runs as in a session; the tests take frames with ``wait_for_frame`` (what a served page
+does each time the worker says a frame is ready). Small puffs (300-800 particles of the classroom scene) keep each test to a few seconds.
 """
 
 import ast

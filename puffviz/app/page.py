@@ -17,12 +17,13 @@ Lumley hollow-glass points when that scene runs), <u_p²>(t), and R11(Δt) at ea
 it. Compare mode runs the scene twice with the same seed, without and with collisions, in two viewports and on the
 same plots (dashed: without, solid: with).
 
-The page and its worker (:mod:`.worker`): a periodic callback on the session's event loop (:meth:`PuffApp.refresh`)
-takes the worker's latest frame and puts the picture, the readouts and the new statistics rows on the page in one
-message. Controls are parameters with bounds (so a widget cannot hold an impossible value) and only set values that
-the worker reads before its next frame. Closing the tab stops the worker within TAB_GONE_MS: each refresh reads the
-session's connection count (:meth:`PuffApp._tab_gone`); ``pn.state.on_session_destroyed`` stops it too, when Bokeh
-discards the session.
+The page and its worker (:mod:`.worker`): when the worker has a new frame it says so, and :meth:`PuffApp.refresh`
+runs on the session's event loop at its next tick, takes the latest frame and puts the picture, the readouts and
+the new statistics rows on the page in one message (in a notebook, where there is no session, a periodic callback
+takes them every PULL_PERIOD_MS). Controls are parameters with bounds (so a widget cannot hold an impossible value)
+and only set values that the worker reads before its next frame. Closing the tab stops the worker within
+TAB_GONE_MS and a WATCH_PERIOD_MS: a slow periodic callback reads the session's connection count
+(:meth:`PuffApp._tab_gone`); ``pn.state.on_session_destroyed`` stops it too, when Bokeh discards the session.
 """
 
 from __future__ import annotations
