@@ -469,65 +469,64 @@ def sweep_chunks(c_lo, c_hi, sp, sr, cell_start, cell_items, ncell, per, one, pe
 
 
 @nb.njit(cache=True)
-def block_pairs(F, P, ws, blk, counters):
+def block_pairs(F, P, g, fg, sw_count, sw_cap, sw_off, row_lo, sw_i, sw_j, version, reserve, fast, cen, extent, ids,
+                nb_start, nb_fill, ov_head, n_ov, pi, pj, nb_list, tc, its, scal, ints, counters):
     """After :func:`sweep_chunks`: the candidate pairs in chunk order (a chunk that ran out of room is swept again),
-    the fast particles' partners, and the candidate lists of every particle. Returns the Block."""
+    the fast particles' partners, and the candidate lists of every particle. Returns the block's arrays that may have
+    grown: (pi, pj, nb_list, tc, its). (Plain arrays, not the Workspace and Block: numba compiled it 0.9 s longer
+    for those.)"""
     n = F.shape[0]
     periods = P[P_PERIODS:P_PERIODS + 3]
     diameter = F[:, DIAMETER]
-    g = ws.grid
-    d_max = blk.scal[2]
-    r_cell = blk.scal[3]
+    d_max = scal[2]
+    r_cell = scal[3]
     # counters passed on to other kernels start as np.int64(0), not 0: from a literal 0, numba compiles each kernel
     # they reach twice (for the literal, then for int64; sweep_rows and scan_far_into took 4 s more that way)
     n_pairs = np.int64(0)
     for c in range(SWEEP_CHUNKS):
-        n_pairs += ws.sw_count[c]
-    pi = blk.pi
-    pj = blk.pj
+        n_pairs += sw_count[c]
     if pi.shape[0] < n_pairs + n + 1024:
         pi = np.empty(2 * (n_pairs + n) + 1024, np.int64)
         pj = np.empty(2 * (n_pairs + n) + 1024, np.int64)
     m = np.int64(0)
     for c in range(SWEEP_CHUNKS):
-        count = ws.sw_count[c]
-        if count <= ws.sw_cap[c]:
-            for q in range(ws.sw_off[c], ws.sw_off[c] + count):
-                pi[m] = blk.sw_i[q]
-                pj[m] = blk.sw_j[q]
+        count = sw_count[c]
+        if count <= sw_cap[c]:
+            for q in range(sw_off[c], sw_off[c] + count):
+                pi[m] = sw_i[q]
+                pj[m] = sw_j[q]
                 m += 1
         else:
             # a chunk denser than its room: sweep it again straight into the pair lists (which have room for it)
-            sweep_rows(ws.row_lo[c], ws.row_lo[c + 1], g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per,
+            sweep_rows(row_lo[c], row_lo[c + 1], g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per,
                        g.one, g.periods, pi, pj, m, count)
             m += count
     # fast particles: slow partners further than one cell away from the main grid, fast partners from their own grid
     n_fast = 0
     for i in range(n):
-        ws.version[i] = 0
-        if ws.reserve[i] > r_cell:
-            ws.fast[n_fast] = i
+        version[i] = 0
+        if reserve[i] > r_cell:
+            fast[n_fast] = i
             n_fast += 1
     for f in range(n_fast):
-        i = ws.fast[f]
-        pi, pj, n_pairs = scan_far_into(diameter, ws.cen, ws.reserve, r_cell, periods, g.ncell, g.inv, g.lo,
-                                        g.cell_xyz, g.cell_start, g.cell_items, ws.ids, ws.version, i,
-                                        d_max + ws.reserve[i] + r_cell, np.bool_(True), pi, pj, n_pairs)
+        i = fast[f]
+        pi, pj, n_pairs = scan_far_into(diameter, cen, reserve, r_cell, periods, g.ncell, g.inv, g.lo,
+                                        g.cell_xyz, g.cell_start, g.cell_items, ids, version, i,
+                                        d_max + reserve[i] + r_cell, np.bool_(True), pi, pj, n_pairs)
     # fast pairs: a grid of their own (cells wide enough for the largest ball); pairs in adjacent cells of the main
     # grid were found by the stencil pass already
     r_fast = 0.0
     if n_fast > 0:
-        fg = ws.fast_grid
         fp = np.empty((n_fast, 3))
         fe = np.empty(n_fast)
         fe_max = 0.0
         for f in range(n_fast):
-            i = ws.fast[f]
+            i = fast[f]
             for c in range(3):
-                fp[f, c] = ws.cen[i, c]
-            fe[f] = ws.extent[i]
-            fe_max = max(fe_max, ws.extent[i])
-            r_fast = max(r_fast, ws.reserve[i])
+                fp[f, c] = cen[i, c]
+            fe[f] = extent[i]
+            fe_max = max(fe_max, extent[i])
+            r_fast = max(r_fast, reserve[i])
         build_grid(fg, fp, fe, 2.0 * fe_max, periods)
         cap = 4 * n_fast + 1024
         while True:
@@ -538,8 +537,8 @@ def block_pairs(F, P, ws, blk, counters):
                 break
             cap = nq
         for q in range(nq):
-            i = ws.fast[qi[q]]
-            j = ws.fast[qj[q]]
+            i = fast[qi[q]]
+            j = fast[qj[q]]
             if _cells_near(g.cell_xyz, g.ncell, periods, i, j):
                 continue
             if n_pairs == pi.shape[0]:
@@ -549,7 +548,6 @@ def block_pairs(F, P, ws, blk, counters):
             n_pairs += 1
     counters[C_PAIRS] += n_pairs
     # candidate lists (CSR, both directions) plus an overflow list for partners found later in the block
-    nb_start = ws.nb_start
     for i in range(n + 1):
         nb_start[i] = 0
     for q in range(n_pairs):
@@ -557,29 +555,25 @@ def block_pairs(F, P, ws, blk, counters):
         nb_start[pj[q] + 1] += 1
     for i in range(n):
         nb_start[i + 1] += nb_start[i]
-        ws.nb_fill[i] = nb_start[i]
-        ws.ov_head[i] = -1
-        ws.n_ov[i] = 0
-    nb_list = blk.nb_list
+        nb_fill[i] = nb_start[i]
+        ov_head[i] = -1
+        n_ov[i] = 0
     if nb_list.shape[0] < 2 * n_pairs:
         nb_list = np.empty(2 * n_pairs + 1024, np.int64)
     for q in range(n_pairs):
         a = pi[q]
         b = pj[q]
-        nb_list[ws.nb_fill[a]] = b
-        ws.nb_fill[a] += 1
-        nb_list[ws.nb_fill[b]] = a
-        ws.nb_fill[b] += 1
-    tc = blk.tc
-    its = blk.its
+        nb_list[nb_fill[a]] = b
+        nb_fill[a] += 1
+        nb_list[nb_fill[b]] = a
+        nb_fill[b] += 1
     if tc.shape[0] < n_pairs:
         tc = np.empty(2 * n_pairs + 1024)
         its = np.empty(2 * n_pairs + 1024, np.int64)
-    blk.scal[8] = r_fast
-    blk.ints[3] = n_fast
-    blk.ints[6] = n_pairs
-    return Block(pi, pj, nb_list, blk.ov_next, blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big, blk.sw_i,
-                 blk.sw_j, tc, its, blk.ht, blk.hd, blk.scal, blk.ints)
+    scal[8] = r_fast
+    ints[3] = n_fast
+    ints[6] = n_pairs
+    return pi, pj, nb_list, tc, its
 
 
 @nb.njit(cache=True, nogil=True, _nrt=False)
@@ -995,7 +989,11 @@ class Collider:
         g = ws.grid
         run_chunks(sweep_chunks, SWEEP_CHUNKS, g.sp, g.sr, g.cell_start, g.cell_items, g.ncell, g.per, g.one,
                    g.periods, ws.row_lo, ws.sw_off, ws.sw_cap, blk.sw_i, blk.sw_j, ws.sw_count, threaded=threaded)
-        blk = block_pairs(F, phys, ws, blk, self.counters)
+        pi, pj, nb_list, tc, its = block_pairs(
+            F, phys, g, ws.fast_grid, ws.sw_count, ws.sw_cap, ws.sw_off, ws.row_lo, blk.sw_i, blk.sw_j, ws.version,
+            ws.reserve, ws.fast, ws.cen, ws.extent, ws.ids, ws.nb_start, ws.nb_fill, ws.ov_head, ws.n_ov, blk.pi,
+            blk.pj, blk.nb_list, blk.tc, blk.its, blk.scal, blk.ints, self.counters)
+        blk = blk._replace(pi=pi, pj=pj, nb_list=nb_list, tc=tc, its=its)
         if blk.ints[6] > PAIRS_REBUILD * n and span > MIN_SPAN:
             # far too many candidates for one block: undo its counts, build a shorter one
             self.counters[C_BLOCKS] -= 1
