@@ -632,28 +632,28 @@ def block_queue(F, I, pi, pj, tc, its, ht, hd, scal, ints, mv_head, mv_used, cou
 
 
 @nb.njit(cache=True)
-def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n_log, k, k_stop, t_end, dt):
+def run_block(F, I, key, P, times, moments, station_y, station_k, uref, r11, collisions, vbuf, mbuf, rbuf, bad,
+              lag0, decay, g, fg, cen, reserve, extent, version, ids, fast, mv_head, mv_used, nb_start, ov_head,
+              n_ov, pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, scal, ints, counters,
+              log_t, log_i, log_j, n_log, k, k_stop, t_end, dt):
     """Step 5 of a block, with the samples that fall in it: pop and apply its events in time order up to
     min(t_end, the block's end); each sample k < k_stop at t_k = k dt is taken when every event before t_k is
     processed (a sample whose time exceeds the stop by round-off only, 3 * 0.1 > 0.3, is taken there). The block can
     be continued later from where it stopped, so where the caller stops does not matter.
 
-    Returns (Block, log arrays, log length, next sample index, time reached, status); status <= -3: particle
+    Takes the arrays it uses of the observations (times .. collisions), the sample buffers (vbuf .. decay), the
+    Workspace (g .. n_ov) and the Block (pi .. ints), not those NamedTuples: numba compiled it about 1 s longer for
+    them (stand-alone kernels: 0.9 s for the Workspace and a Block as arguments, 1.2 s also returning a Block, 0.14 s
+    for plain arrays). Returns (the Block's arrays that may have grown: pi, pj, ov_next, ov_val, mv_next, mv_item,
+    mv_ver, big, ht, hd; the log arrays, log length, next sample index, time reached, status); status <= -3: particle
     -3 - status met undefined turbulence; status 1: the block ended early, at the time reached, because its balls
-    had been replaced more than CUT_FRACTION x N times (its end, blk.scal[1], is then that time).
+    had been replaced more than CUT_FRACTION x N times (its end, scal[1], is then that time).
     """
     ballistic = P[P_BALLISTIC] != 0.0
     periods = P[P_PERIODS:P_PERIODS + 3]
     drag_mode = int(P[P_DRAG_MODE])
     nu = P[P_NU]
     diameter = F[:, DIAMETER]
-    pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, sw_i, sw_j, tc, its, ht, hd, scal, ints = blk
-    g = ws.grid
-    nb_start = ws.nb_start
-    ov_head = ws.ov_head
-    n_ov = ws.n_ov
-    cen = ws.cen
-    reserve = ws.reserve
     t0 = scal[0]
     t1 = scal[1]
     d_max = scal[2]
@@ -678,7 +678,7 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     c_hi = np.int64(NCHUNK)
     one = np.int64(1)
     no_own_events = np.bool_(False)
-    n_lag = obs.r11.shape[1]
+    n_lag = r11.shape[1]
     while True:
         t_stop = t_limit
         if k < k_stop:
@@ -686,12 +686,12 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
         if not (hn > 0 and ht[0] < t_stop):
             # every event before t_stop is processed: take the sample there, or stop
             if k < k_stop and k * dt <= t_stop + 1e-12 * abs(t_stop):
-                start_batch(obs.station_k, sbuf.lag0, k)
-                sample_chunks(c_lo, c_hi, F, I, key, P, obs.uref, sbuf.vbuf, sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0,
-                              sbuf.decay, n_lag, k, one, dt, no_own_events)
-                finish_batch(I, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref, obs.r11, sbuf.vbuf,
-                             sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0, k, one, dt)
-                obs.collisions[k] = counters[C_COLLISIONS]
+                start_batch(station_k, lag0, k)
+                sample_chunks(c_lo, c_hi, F, I, key, P, uref, vbuf, mbuf, rbuf, bad, lag0,
+                              decay, n_lag, k, one, dt, no_own_events)
+                finish_batch(I, times, moments, station_y, station_k, uref, r11, vbuf,
+                             mbuf, rbuf, bad, lag0, k, one, dt)
+                collisions[k] = counters[C_COLLISIONS]
                 k += 1
                 continue
             break
@@ -767,47 +767,46 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
                     cen[i, c] = F[i, X0 + c] - w * dt0 + 0.5 * h * vc
                     v2 += vc * vc
                 reserve[i] = 1.02 * (0.5 * h * math.sqrt(v2) + _path_lag(F, i, h, ballistic)) + 1e-12 * F[i, DIAMETER]
-                ws.extent[i] = reserve[i] + 0.5 * F[i, DIAMETER]
-                ws.version[i] += 1
-                if ws.extent[i] <= e_cell:
+                extent[i] = reserve[i] + 0.5 * F[i, DIAMETER]
+                version[i] += 1
+                if extent[i] <= e_cell:
                     # in the cells of the main grid, as a linked list entry
                     if n_slots == mv_next.shape[0]:
                         mv_next = extended(mv_next, n_slots, 2 * n_slots + 256)
                         mv_item = extended(mv_item, n_slots, 2 * n_slots + 256)
                         mv_ver = extended(mv_ver, n_slots, 2 * n_slots + 256)
                     cell = cell_index(cen[i, 0], cen[i, 1], cen[i, 2], g.ncell, g.inv, g.lo, periods)
-                    if ws.mv_head[cell] < 0:
-                        ws.mv_used[n_used] = cell
+                    if mv_head[cell] < 0:
+                        mv_used[n_used] = cell
                         n_used += 1
-                    mv_next[n_slots] = ws.mv_head[cell]
+                    mv_next[n_slots] = mv_head[cell]
                     mv_item[n_slots] = i
-                    mv_ver[n_slots] = ws.version[i]
-                    ws.mv_head[cell] = n_slots
+                    mv_ver[n_slots] = version[i]
+                    mv_head[cell] = n_slots
                     n_slots += 1
                 else:
                     # too large for the cells: a short list that every search checks
                     if 2 * n_big + 2 > big.shape[0]:
                         big = extended(big, 2 * n_big, 4 * n_big + 256)
                     big[2 * n_big] = i
-                    big[2 * n_big + 1] = ws.version[i]
+                    big[2 * n_big + 1] = version[i]
                     n_big += 1
                 # partners: unchanged balls of the grid's size (main grid), unchanged fast ones (their own grid),
                 # replaced ones (their lists); at most N - 1 in all, and pi, pj hold N
                 reach = d_max + reserve[i] + r_cell
                 m = np.int64(0)
                 pi, pj, m = scan_far_into(diameter, cen, reserve, r_cell, periods, g.ncell, g.inv, g.lo,
-                                          g.cell_xyz, g.cell_start, g.cell_items, ws.ids, ws.version, i, reach,
+                                          g.cell_xyz, g.cell_start, g.cell_items, ids, version, i, reach,
                                           np.bool_(False), pi, pj, m)
                 if n_fast > 0:
-                    fg = ws.fast_grid
                     pi, pj, m = scan_far_into(diameter, cen, reserve, math.inf, periods, fg.ncell, fg.inv,
-                                              fg.lo, fg.cell_xyz, fg.cell_start, fg.cell_items, ws.fast, ws.version,
+                                              fg.lo, fg.cell_xyz, fg.cell_start, fg.cell_items, fast, version,
                                               i, d_max + reserve[i] + r_fast, np.bool_(False), pi, pj, m)
-                m = scan_linked(diameter, cen, reserve, periods, g.ncell, g.inv, g.lo, ws.mv_head, mv_next, mv_item,
-                                mv_ver, ws.version, i, reach, pi, pj, m)
+                m = scan_linked(diameter, cen, reserve, periods, g.ncell, g.inv, g.lo, mv_head, mv_next, mv_item,
+                                mv_ver, version, i, reach, pi, pj, m)
                 for q2 in range(n_big):
                     j = big[2 * q2]
-                    if j == i or big[2 * q2 + 1] != ws.version[j]:
+                    if j == i or big[2 * q2 + 1] != version[j]:
                         continue
                     cut = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER]) + reserve[i] + reserve[j]
                     d2 = 0.0
@@ -865,9 +864,8 @@ def run_block(F, I, key, P, obs, sbuf, ws, blk, counters, log_t, log_i, log_j, n
     ints[2] = n_slots
     ints[4] = n_used
     ints[5] = n_big
-    blk = Block(pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, sw_i, sw_j, tc, its, ht, hd, scal,
-                ints)
-    return blk, log_t, log_i, log_j, n_log, k, t_limit, status
+    return (pi, pj, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, log_t, log_i, log_j, n_log, k, t_limit,
+            status)
 
 
 # a block ends early once its balls were replaced more than CUT_FRACTION x N times (a particle may count more than
@@ -925,10 +923,18 @@ class Collider:
         cap = self.block_cap
         while True:
             if self.block_in_progress:
-                (self.block, self.log_t, self.log_i, self.log_j, self.n_log, k, t,
-                 status) = run_block(state.F, state.I, state.key, phys, obs, sbuf, self.workspace, self.block,
-                                     self.counters, self.log_t, self.log_i, self.log_j, self.n_log, k, k_stop,
-                                     t_end, dt)
+                ws = self.workspace
+                blk = self.block
+                (pi, pj, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, self.log_t, self.log_i, self.log_j,
+                 self.n_log, k, t, status) = run_block(
+                    state.F, state.I, state.key, phys, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref,
+                    obs.r11, obs.collisions, sbuf.vbuf, sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0, sbuf.decay,
+                    ws.grid, ws.fast_grid, ws.cen, ws.reserve, ws.extent, ws.version, ws.ids, ws.fast, ws.mv_head,
+                    ws.mv_used, ws.nb_start, ws.ov_head, ws.n_ov, blk.pi, blk.pj, blk.nb_list, blk.ov_next,
+                    blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big, blk.ht, blk.hd, blk.scal, blk.ints,
+                    self.counters, self.log_t, self.log_i, self.log_j, self.n_log, k, k_stop, t_end, dt)
+                self.block = blk._replace(pi=pi, pj=pj, ov_next=ov_next, ov_val=ov_val, mv_next=mv_next,
+                                          mv_item=mv_item, mv_ver=mv_ver, big=big, ht=ht, hd=hd)
                 if status < 0:
                     return k, -3 - status
                 if status == 1:
