@@ -5,11 +5,12 @@ of a and b that the event was predicted from. An event is valid only if both sta
 popped: a particle's other predicted events are never searched for and removed, they lapse.
 """
 
-import numba as nb
 import numpy as np
 
+from .jit import kernel
 
-@nb.njit(cache=True)
+
+@kernel()
 def heap_grow(ht, hd):
     """The queue with twice the room (explicit copies: slice assignments cost seconds of compilation)."""
     cap = ht.shape[0]
@@ -22,7 +23,7 @@ def heap_grow(ht, hd):
     return ht2, hd2
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def heap_push(ht, hd, n, t, kind, a, b, sa, sb):
     """Insert an event (capacity checked by the caller). Returns the new size."""
     pos = n
@@ -43,7 +44,7 @@ def heap_push(ht, hd, n, t, kind, a, b, sa, sb):
     return n + 1
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def heap_pop(ht, hd, n):
     """Remove the root (the caller has read it). Returns the new size."""
     n -= 1

@@ -34,12 +34,12 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
 from .calendar import heap_grow, heap_pop, heap_push
 from .contact import MAX_ITERATIONS, predict_contact, resolve, separate_pressed
 from .events import next_refresh, own_event
+from .jit import kernel
 from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CLOSED_FORM, P_CONTACT_DURATION, P_DRAG_MODE, P_NU,
                      P_PERIODS, P_RECORD, P_REFRESH, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
 from .motion import move_to, path_weights, set_drag, weights_from_decay
@@ -139,7 +139,7 @@ def new_block() -> Block:
 
 
 # ---------------------------------------------------------------------------- path bounds
-@nb.njit(cache=True)
+@kernel()
 def _lag_factor(span, tau):
     """An upper bound of span - tau (1 - e^(-span/tau)) (>= 0): how far a path relaxing with time constant tau falls
     behind its initial velocity over span, per unit of slip. Below span/tau = 0.5 the series x²/2 - x³/6 + x⁴/24
@@ -150,7 +150,7 @@ def _lag_factor(span, tau):
     return max(span + tau * math.expm1(-x), 0.0)
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def _path_lag(F, i, h, ballistic):
     """Upper bound of |x_i(t + u) - x_i(t) - v_i(t) u| for 0 <= u <= h, particle i re-based at t (the curvature of its
     path: ballistic |acc| h²/2; relaxation |a - v| (h - tau (1 - e^(-h/tau))))."""
@@ -163,7 +163,7 @@ def _path_lag(F, i, h, ballistic):
     return math.sqrt(curv2) * _lag_factor(h, F[i, TAU])
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
     """The radius that particle i's ball (centre cen[i] at t0, moving with W) needs to hold its current path
     (re-based at t) until t1. With D = x(t) - c(t), V = v(t) - W and C = a - v(t) (ballistic: the acceleration), the
@@ -190,7 +190,7 @@ def ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
     return math.sqrt(max(d2, max(e2, f2)))
 
 
-@nb.njit(cache=True, nogil=True, _nrt=False)
+@kernel(nogil=True, _nrt=False)
 def paths_and_balls(c_lo, c_hi, F, P, t, span, w0, w1, w2, p, vel, lag, cen, reserve, extent, sums):
     """Steps 1-2 for the particles of chunks c_lo .. c_hi - 1 (NCHUNK fixed chunks): every trajectory at the block
     start t into p, vel (N, 3) and its curvature bound over span into lag; the ball in the frame moving with
@@ -255,7 +255,7 @@ def paths_and_balls(c_lo, c_hi, F, P, t, span, w0, w1, w2, p, vel, lag, cen, res
         sums[ch, 5] = d_max
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def mean_velocity(F, P, t):
     """The particles' mean velocity at time t (3 floats): the frame of the first block's balls."""
     n = F.shape[0]
@@ -272,12 +272,12 @@ def mean_velocity(F, P, t):
 
 
 # ---------------------------------------------------------------------------- the block
-@nb.njit(cache=True)
+@kernel()
 def _grow_pairs(pi, pj, n):
     return extended(pi, n, 2 * n + 1024), extended(pj, n, 2 * n + 1024)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _grow_log(log_t, log_i, log_j, n):
     size = 2 * n + 1024
     lt = np.empty(size)
@@ -286,7 +286,7 @@ def _grow_log(log_t, log_i, log_j, n):
     return lt, extended(log_i, n, size), extended(log_j, n, size)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _cells_near(cell_xyz, ncell, periods, i, j):
     """Whether particles i and j sit in the same or adjacent cells (those pairs the stencil pass checks)."""
     for c in range(3):
@@ -298,7 +298,7 @@ def _cells_near(cell_xyz, ncell, periods, i, j):
     return True
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
     for q in range(nb_start[i], nb_start[i + 1]):
         if nb_list[q] == j:
@@ -311,7 +311,7 @@ def _neighbours_contain(nb_start, nb_list, ov_head, ov_next, ov_val, i, j):
     return False
 
 
-@nb.njit(cache=True)
+@kernel()
 def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
     if ov_n == ov_next.shape[0]:
         ov_next = extended(ov_next, ov_n, 2 * ov_n + 256)
@@ -322,7 +322,7 @@ def _ov_add(ov_head, ov_next, ov_val, ov_n, i, j):
     return ov_next, ov_val, ov_n + 1
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def _queue_contact(tc, its, i, j, t1, I, counters, ht, hd, hn):
     """Count a contact search of pair (i, j) and queue its result: the collision if before t1, or a re-check where
     the search stopped undecided (its < 0). Returns the queue size (capacity: caller)."""
@@ -337,7 +337,7 @@ def _queue_contact(tc, its, i, j, t1, I, counters, ht, hd, hn):
     return hn
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def _predict_into(F, I, P, i, j, t, t1, counters, ht, hd, hn):
     """Predict pair (i, j) in [t, t1) and queue a contact found. Returns the queue size (capacity: caller)."""
     tc, its = predict_contact(F, i, j, t, t1, P[P_BALLISTIC] != 0.0, P[P_PERIODS], P[P_PERIODS + 1],
@@ -345,7 +345,7 @@ def _predict_into(F, I, P, i, j, t, t1, counters, ht, hd, hn):
     return _queue_contact(tc, its, i, j, t1, I, counters, ht, hd, hn)
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def relative_lag(F, vel, i, j, span, ballistic):
     """An upper bound, over 0 <= s <= span, of how far the relative path x_j - x_i departs from its straight line
     Dx(t0) + Dv(t0) s. Each path departs by C L(s; tau) with C = a - v(t0) and L(s; tau) = s - tau (1 - e^(-s/tau))
@@ -372,7 +372,7 @@ def relative_lag(F, vel, i, j, span, ballistic):
     return min(dc * _lag_factor(span, tj) + math.sqrt(ci2) * dl, dc * _lag_factor(span, ti) + math.sqrt(cj2) * dl)
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def _excluded(F, p, vel, lag, i, j, periods, span, sigma, ballistic):
     """Whether pair (i, j) cannot touch in the block: its straight relative path Dx(t0) + Dv(t0) s stays further than
     sigma plus a bound on its departure from that line over 0 <= s <= span: lag_i + lag_j (each path's own), or where
@@ -400,7 +400,7 @@ def _excluded(F, p, vel, lag, i, j, periods, span, sigma, ballistic):
     return closest2 > 1.0000001 * reach * reach
 
 
-@nb.njit(cache=True)
+@kernel()
 def block_grid(F, P, g, cen, extent, sums, row_lo, sw_off, sw_cap, sw_i, sw_j, scal, t0, t1, w0, w1, w2, counters):
     """After :func:`paths_and_balls`: the block's sizes from the chunks' sums, the main grid ``g`` over the balls
     (Workspace.cen, .extent), and the sweep's row chunks (Workspace.row_lo, .sw_off, .sw_cap) with room for their
@@ -458,7 +458,7 @@ def block_grid(F, P, g, cen, extent, sums, row_lo, sw_off, sw_cap, sw_i, sw_j, s
     return True, sw_i, sw_j
 
 
-@nb.njit(cache=True, nogil=True, _nrt=False)
+@kernel(nogil=True, _nrt=False)
 def sweep_chunks(c_lo, c_hi, sp, sr, cell_start, cell_items, ncell, per, one, periods, row_lo, off, cap, out_i,
                  out_j, counts):
     """The pair sweep of row chunks c_lo .. c_hi - 1 (see block_grid), each into out_i/out_j[off[c]:off[c] + cap[c]];
@@ -468,7 +468,7 @@ def sweep_chunks(c_lo, c_hi, sp, sr, cell_start, cell_items, ncell, per, one, pe
                                out_i, out_j, off[c], cap[c])
 
 
-@nb.njit(cache=True)
+@kernel()
 def block_pairs(F, P, g, fg, sw_count, sw_cap, sw_off, row_lo, sw_i, sw_j, version, reserve, fast, cen, extent, ids,
                 nb_start, nb_fill, ov_head, n_ov, pi, pj, nb_list, tc, its, scal, ints, counters):
     """After :func:`sweep_chunks`: the candidate pairs in chunk order (a chunk that ran out of room is swept again),
@@ -576,7 +576,7 @@ def block_pairs(F, P, g, fg, sw_count, sw_cap, sw_off, row_lo, sw_i, sw_j, versi
     return pi, pj, nb_list, tc, its
 
 
-@nb.njit(cache=True, nogil=True, _nrt=False)
+@kernel(nogil=True, _nrt=False)
 def predict_chunks(c_lo, c_hi, F, P, pi, pj, n_pairs, p, vel, lag, t0, t1, tc, its):
     """Step 4 for the candidate pairs of chunks c_lo .. c_hi - 1 (NCHUNK fixed chunks of the pair list): the first
     contact in [t0, t1) of each pair whose straight relative path comes within sigma plus the curvature bounds
@@ -597,7 +597,7 @@ def predict_chunks(c_lo, c_hi, F, P, pi, pj, n_pairs, p, vel, lag, t0, t1, tc, i
             tc[q], its[q] = predict_contact(F, i, j, t0, t1, ballistic, periods[0], periods[1], closed_form)
 
 
-@nb.njit(cache=True)
+@kernel()
 def block_queue(F, I, pi, pj, tc, its, ht, hd, scal, ints, mv_head, mv_used, counters):
     """After :func:`predict_chunks`: the first contacts (tc, its of the candidate pairs pi, pj) and the particles'
     own events before the block's end in the event queue ht, hd, in pair order (the same queue on any number of
@@ -631,7 +631,7 @@ def block_queue(F, I, pi, pj, tc, its, ht, hd, scal, ints, mv_head, mv_used, cou
     return ht, hd
 
 
-@nb.njit(cache=True)
+@kernel()
 def run_block(F, I, key, P, times, moments, station_y, station_k, uref, r11, collisions, vbuf, mbuf, rbuf, bad,
               lag0, decay, g, fg, cen, reserve, extent, version, ids, fast, mv_head, mv_used, nb_start, ov_head,
               n_ov, pi, pj, nb_list, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, scal, ints, counters,

@@ -29,8 +29,8 @@ beta = +1 reverses the slip (the paper's perfectly rough spheres), -1 leaves it 
 
 import math
 
-import numba as nb
 
+from .jit import kernel
 from .layout import (A, DIAMETER, MASS, OMEGA, P_BETA, P_INELASTIC, P_PERIODS, P_RESTITUTION, P_ROTATION, T0, TAU, UF,
                      V0, X0)
 from .motion import path_weights
@@ -43,7 +43,7 @@ GAP_TOLERANCE = 1e-14
 MAX_ITERATIONS = 100000
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def pair_state(F, i, j, t, ballistic, lateral_period, vertical_period):
     """Pieces of the overlap function of pair (i, j) at time t:
     (|Dx|², Dx.Dv, |Dv|², |Da|², |b_i|², |b_j|², E_i, E_j, |B_j - B_i|²).
@@ -83,7 +83,7 @@ def pair_state(F, i, j, t, ballistic, lateral_period, vertical_period):
     return dx2, dxdv, dv2, da2, bi2, bj2, wdi, wdj, db2
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def _contact_tolerance(F, i, j):
     """(sigma, sigma², f_tol): contact is declared within f_tol of f = |Dx|² - sigma² = 0, the tolerance of
     GAP_TOLERANCE but never below the round-off of f for positions of this magnitude."""
@@ -95,7 +95,7 @@ def _contact_tolerance(F, i, j):
     return sigma, sigma2, max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period):
     """First time in [t_start, t_end) at which spheres i and j come into contact while approaching; inf if none.
 
@@ -165,7 +165,7 @@ def contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_pe
     return t, -1   # not decided within MAX_ITERATIONS: no contact before t; the caller resumes the search there
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def relative_motion_is_straight(F, i, j, ballistic):
     """Whether the relative path of i and j is a straight line in some time variable: the same acceleration
     (ballistic), or the same tau and the same terminal velocity (relaxation: then Dx(t) = Dx + Dv tau (1 - e^(-s/tau)))."""
@@ -174,7 +174,7 @@ def relative_motion_is_straight(F, i, j, ballistic):
     return F[i, A] == F[j, A] and F[i, A + 1] == F[j, A + 1] and F[i, A + 2] == F[j, A + 2]
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def straight_contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period):
     """contact_time for a pair whose relative motion is straight (see :func:`relative_motion_is_straight`), in closed
     form: with Dx, Dv at t_start, |Dx + Dv y|² = sigma² is a quadratic in y, its smaller root y* is taken in the stable
@@ -207,7 +207,7 @@ def straight_contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, ve
     return t, 0
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def predict_contact(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period, closed_form):
     """The first contact of i and j in [t_start, t_end) (see contact_time): in closed form where the relative motion
     is straight and ``closed_form`` is on (Params.contact_solver = "auto"), by the safe root search otherwise."""
@@ -216,7 +216,7 @@ def predict_contact(F, i, j, t_start, t_end, ballistic, lateral_period, vertical
     return contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, vertical_period)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _line_of_centres(F, i, j, lateral_period, vertical_period):
     """The unit vector from i to j (minimum image), both based at the same time."""
     d0 = minimum_image(F[j, X0] - F[i, X0], lateral_period)
@@ -226,7 +226,7 @@ def _line_of_centres(F, i, j, lateral_period, vertical_period):
     return d0 / norm, d1 / norm, d2 / norm
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def resolve(F, i, j, P):
     """Apply the collision impulse to pair (i, j), both re-based at the contact time. Returns the normal approach
     speed g.n.
@@ -300,7 +300,7 @@ def resolve(F, i, j, P):
     return gn
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def separate_pressed(F, i, j, t_c, ballistic, lateral_period, vertical_period):
     """After the impulse of pair (i, j) (both based at the contact time, drag set): where the pair's own accelerations
     press it together, raise its normal separation speed to A t_c / 2, so that it stays apart for about t_c

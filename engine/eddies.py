@@ -12,9 +12,9 @@ With Params.eddy_model = "coherent" the eddy is instead the cell of a random par
 
 import math
 
-import numba as nb
 
 from .flow import turbulence_from
+from .jit import kernel
 from .layout import (EDDIES, P_CROSSING, P_DRAG_MODE, P_EDDY_MODEL, P_FLOW, P_NU, P_ORIGIN_Y, P_STATIONARY,
                      P_TURBULENCE, T_EDDY, TAU, UF, V0, X0)
 from .motion import set_drag
@@ -22,7 +22,7 @@ from .partition import enter_next_cell
 from .rng import eddy_normals, eddy_phase
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def new_eddy(F, I, key, i, t, P, first):
     """Give particle ``i`` (already re-based at time ``t``) a new eddy; set its drag and the eddy's end time.
     ``first``: the particle's first eddy, whose remaining life is a uniform fraction of its lifetime with a

@@ -6,17 +6,17 @@ next own event is the earlier of the two. Between its events nothing happens to 
 
 import math
 
-import numba as nb
 import numpy as np
 
 from .eddies import new_eddy
+from .jit import kernel
 from .layout import (P_BALLISTIC, P_DRAG_MODE, P_DRAG_TOL, P_EDDY_MODEL, P_NU, P_REFRESH, P_TURBULENCE, STAMP, T0,
                      T_EDDY, T_REFRESH)
 from .motion import move_to, refresh_time, set_drag
 from .partition import find_cell_exit
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def own_event(F, I, key, i, t, P):
     """Particle ``i``'s next own event at time ``t``: an eddy change, or a drag-factor refresh.
 
@@ -32,7 +32,7 @@ def own_event(F, I, key, i, t, P):
     return ok
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def next_refresh(F, i, t, P):
     """The time of particle i's next drag refresh after its path was set at t (its drag set; see
     engine.motion.refresh_time). Every change of a path comes through here (an eddy change, a refresh, a collision in
@@ -45,7 +45,7 @@ def next_refresh(F, i, t, P):
     return t_refresh
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def own_events_before(F, I, key, i, t, P):
     """Process particle ``i``'s own events strictly before ``t``. False if the turbulence became undefined."""
     while True:
@@ -56,7 +56,7 @@ def own_events_before(F, I, key, i, t, P):
             return False
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def start_particles(F, I, key, P):
     """First eddy (or mean-flow drag) for every particle at its clock T0. Returns the first bad index or -1."""
     for i in range(F.shape[0]):

@@ -12,8 +12,9 @@ model 0 = decaying, 1 = homogeneous.
 
 import math
 
-import numba as nb
 import numpy as np
+
+from .jit import kernel
 
 
 ORIGIN_TOLERANCE = 1e-6  # y/M - xi0 below which the decaying turbulence counts as undefined (see turbulence_at)
@@ -36,14 +37,14 @@ def flow_tuple(params):
     ])
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def turbulence_at(flow, y):
     """(lateral variance m²/s², streamwise variance m²/s², k m²/s², eps m²/s³, T_I s) at height ``y`` (m), for the
     constants ``flow`` of :func:`flow_tuple` (see :func:`turbulence_from`)."""
     return turbulence_from(flow, 0, y)
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def turbulence_from(c, off, y):
     """:func:`turbulence_at` with the flow constants at c[off:off + 11] (the engine keeps them in its packed constants).
 

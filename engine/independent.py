@@ -5,15 +5,15 @@ times on several threads, then the batch is finished on one; at the end of a cal
 time (each particle's own events before it processed).
 """
 
-import numba as nb
 
 from .events import own_events_before
+from .jit import kernel
 from .sampling import BATCH, finish_args, finish_batch, sample_args, sample_chunks, start_batch
 from .stats import NCHUNK
 from .threads import run_chunks
 
 
-@nb.njit(cache=True, nogil=True, _nrt=False)
+@kernel(nogil=True, _nrt=False)
 def carry_chunks(c_lo, c_hi, F, I, key, P, t, bad):
     """Own events strictly before ``t`` of the particles of chunks c_lo .. c_hi - 1; bad[c]: a particle whose
     turbulence became undefined, or -1."""

@@ -26,15 +26,15 @@ Drag modes: 0 = Schiller-Naumann, 1 = Stokes (f = 1), 2 = none.
 
 import math
 
-import numba as nb
 import numpy as np
 
+from .jit import kernel
 from .layout import A, DIAMETER, SETTLING, T0, TAU, TAU_STOKES, UF, V0, X0
 
 DRAG_MODE = {"schiller-naumann": 0, "stokes": 1, "none": 2}
 
 
-@nb.njit(cache=True)
+@kernel()
 def drag_factor(mode, reynolds):
     """f(Re_p): Schiller-Naumann 1 + 0.15 Re^0.687, or 1 for Stokes drag."""
     if mode == 0:
@@ -42,7 +42,7 @@ def drag_factor(mode, reynolds):
     return 1.0
 
 
-@nb.njit(cache=True)
+@kernel()
 def path_weights(s, tau, ballistic):
     """The weights (A, B, C, D) of x = x0 + A a + B v0 and v = C a + D v0 after time ``s`` (s) on one trajectory.
 
@@ -54,14 +54,14 @@ def path_weights(s, tau, ballistic):
     return weights_from_decay(s, tau, -math.expm1(-s / tau))
 
 
-@nb.njit(cache=True)
+@kernel()
 def weights_from_decay(s, tau, em1):
     """The relaxation weights of :func:`path_weights` from em1 = 1 - e^(-s/tau) computed elsewhere."""
     b = tau * em1
     return s - b, b, em1, 1.0 - em1
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def move_to(F, i, t, ballistic):
     """Re-base particle ``i``'s trajectory (a row of the state table F, engine/state.py) at time ``t``: its local
     clock jumps to t."""
@@ -77,7 +77,7 @@ def move_to(F, i, t, ballistic):
     F[i, T0] = t
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def set_drag(F, i, drag_mode, nu):
     """Evaluate f from the current slip |u - u_p| and set tau and the terminal velocity a of the interval (row i of
     the state table F: columns as in engine/state.py)."""
@@ -99,7 +99,7 @@ def set_drag(F, i, drag_mode, nu):
     F[i, A + 2] = F[i, UF + 2]
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def refresh_time(F, i, t, drag_mode, nu, tol, interval):
     """When particle i (re-based at t, its drag just set) must have its drag factor re-evaluated: the first time at
     which f at the particle's slip has drifted by ``tol`` (relative) from the f in use, or t + interval, whichever is

@@ -15,8 +15,9 @@ release's overlap check.
 import math
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
+
+from .jit import kernel
 
 
 class Grid(NamedTuple):
@@ -46,7 +47,7 @@ def new_grid(n) -> Grid:
                 np.zeros((n, 3)), np.zeros(n), np.zeros(1, np.int64))
 
 
-@nb.njit(cache=True)
+@kernel()
 def extended(a, n, size):
     """A copy of a[:n] in a new int64 array of ``size`` (explicit copies: slice assignments cost seconds of
     compilation)."""
@@ -56,7 +57,7 @@ def extended(a, n, size):
     return b
 
 
-@nb.njit(cache=True)
+@kernel()
 def minimum_image(d, period):
     """The coordinate difference ``d`` (m) brought to its nearest periodic image (period 0: open axis)."""
     if period > 0.0:
@@ -64,7 +65,7 @@ def minimum_image(d, period):
     return d
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def build_grid(g, p, extent, cell, periods):
     """Sort the points p (N, 3) with ball radii ``extent`` (N,) into grid ``g`` with cells at least ``cell`` (m) wide;
     ``periods`` (3,) m, 0 = open. Returns the sweep's work (about the sum of squared cell counts)."""
@@ -146,7 +147,7 @@ def build_grid(g, p, extent, cell, periods):
     return work
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def sweep(g, out_i, out_j, cap):
     """The half-stencil sweep of grid ``g``: pairs (i, j) of points in the same or adjacent cells with
     |p_j - p_i| <= e_i + e_j, written to out_i/out_j[:cap]. Returns their number (above cap: only cap were written;
@@ -155,7 +156,7 @@ def sweep(g, out_i, out_j, cap):
                        g.one, g.periods, out_i, out_j, np.int64(0), cap)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _axis_range(x, lo, inv, n, period, reach):
     """Cells along one axis that a ball of radius ``reach`` around coordinate x can touch: (u, k_lo, k_hi, all) with
     u the continuous cell coordinate of x and k_lo..k_hi unwrapped cell numbers (clipped where the axis is open);
@@ -174,7 +175,7 @@ def _axis_range(x, lo, inv, n, period, reach):
     return u, max(k_lo, 0), min(k_hi, n - 1), False
 
 
-@nb.njit(cache=True)
+@kernel()
 def _slab_gap(u, k, inv, all_cells):
     """Distance (m) from continuous cell coordinate u to the cell slab [k, k + 1) along one axis."""
     if all_cells:
@@ -182,7 +183,7 @@ def _slab_gap(u, k, inv, all_cells):
     return max(k - u, u - (k + 1), 0.0) / inv
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def cell_index(x, y, z, ncell, inv, lo, periods):
     """The linear index of the grid cell that holds point (x, y, z) (wrapped into the periodic box; clipped to the
     grid along open axes)."""
@@ -199,7 +200,7 @@ def cell_index(x, y, z, ncell, inv, lo, periods):
     return k
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def scan_linked(diameter, p, reserve, periods, ncell, inv, lo, head, nxt, item, ver, version, i, reach, pi, pj,
                 n_pairs):
     """scan_far over a grid of linked lists (the same cells as a Grid; head[cell] -> slot, nxt[slot] -> slot, -1 ends
@@ -235,7 +236,7 @@ def scan_linked(diameter, p, reserve, periods, ncell, inv, lo, head, nxt, item, 
     return n_pairs
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, moved, i,
               reach, skip_near, pi, pj, n_pairs):
     """Candidates of particle i among the particles of the cells that the ball of radius ``reach`` around it touches,
@@ -332,7 +333,7 @@ def scan_far(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, ce
     return n_pairs
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods, out_i, out_j, off, cap):
     """Pairs of the half-stencil sweep (see :func:`sweep`) for the particles in (x, y) rows r0..r1-1 (row = cx n_y + cy), written
     to out_i/out_j[off:off + cap]; returns their number (which may exceed cap: then only cap were written)."""
@@ -478,7 +479,7 @@ def sweep_rows(r0, r1, sp, sr, cell_start, cell_items, ncell, per, one, periods,
     return m
 
 
-@nb.njit(cache=True)
+@kernel()
 def scan_far_into(diameter, p, reserve, r_skip, periods, ncell, inv, lo, cell_xyz, cell_start, cell_items, ids, moved,
                   i, reach, skip_near, pi, pj, n_pairs):
     """scan_far with room made as needed. Returns (pi, pj, n_pairs)."""
@@ -504,7 +505,7 @@ def pairs_within(p, extent, periods):
                          np.ascontiguousarray(periods, dtype=np.float64))
 
 
-@nb.njit(cache=True)
+@kernel()
 def pairs_in_grid(g, p, extent, periods):
     """:func:`pairs_within` with the grid ``g`` given (room for N points)."""
     n = p.shape[0]
@@ -522,7 +523,7 @@ def pairs_in_grid(g, p, extent, periods):
         cap = m
 
 
-@nb.njit(cache=True)
+@kernel()
 def new_grid_nb(n):
     """:func:`new_grid` inside compiled code."""
     cells = 8 * n + 64
@@ -532,7 +533,7 @@ def new_grid_nb(n):
                 np.zeros((n, 3)), np.zeros(n), np.zeros(1, np.int64))
 
 
-@nb.njit(cache=True)
+@kernel()
 def k_nearest(p, k, periods, cell):
     """The k nearest neighbours of every point (minimum image): (nbr (N, k) int64, dist (N, k)), nearest first; -1 and
     inf where fewer than k other points exist.

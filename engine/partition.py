@@ -65,11 +65,11 @@ What it keeps, and where it differs from the independent model (engine/eddies.py
 
 import math
 
-import numba as nb
 import numpy as np
 from numba.extending import overload
 
 from .flow import ORIGIN_TOLERANCE, turbulence_from
+from .jit import JIT_OPTIONS, kernel
 from .layout import (A, CELL, CELL_HI, CELL_LO, DIAMETER, ENTRY, EXIT, GEN, GEN_END, GEN_HI, GEN_LO, P_FLOW, P_ORIGIN_X,
                      P_ORIGIN_Y, P_ORIGIN_Z, P_PART_KEY, P_PERIODS, P_PHASE, T_EDDY, TAU, UF, V0, X0)
 from .rng import cell_normals, generation_offsets
@@ -81,19 +81,19 @@ GENERATION_END = 8
 MAX_NEWTON = 200   # Newton steps of one crossing search (a few are needed: it converges quadratically)
 
 
-@nb.njit(cache=True)
+@kernel()
 def partition_key_of(P):
     """The partition's 64-bit key from its two exact halves in P."""
     return (np.uint64(P[P_PART_KEY]) << np.uint64(32)) | np.uint64(P[P_PART_KEY + 1])
 
 
-@nb.njit(cache=True)
+@kernel()
 def layer_log_ratio(P):
     """ln q, q = 1 + C/n: successive generations' heights above the virtual origin (decaying turbulence)."""
     return math.log1p(P[P_FLOW + 7] / P[P_FLOW + 6])
 
 
-@nb.njit(cache=True)
+@kernel()
 def generation_of(P, y_abs, t):
     """(g, ok): the generation at absolute height y_abs (m) and time t (s); ok False where the decaying
     turbulence is undefined (at or below the virtual origin)."""
@@ -106,7 +106,7 @@ def generation_of(P, y_abs, t):
     return np.int64(math.floor(math.log(s) / layer_log_ratio(P) + phase)), True
 
 
-@nb.njit(cache=True)
+@kernel()
 def generation_scales(P, g):
     """Generation g: (ok, var_lat, var_str, l_x, l_y, l_z, m_x, m_y, m_z, y_lo, y_hi, t_lo, t_hi).
 
@@ -142,7 +142,7 @@ def generation_scales(P, g):
     return True, var_lat, var_str, lx, ly, lz, mx, my, mz, y_lo, y_hi, t_lo, t_hi
 
 
-@nb.njit(cache=True)
+@kernel()
 def _fit(length, period):
     """(side, cells per period) of one axis: length itself on an open axis (0 cells per period), else period / m with
     m = max(1, round(period / length))."""
@@ -152,7 +152,7 @@ def _fit(length, period):
     return period / m, m
 
 
-@nb.njit(cache=True)
+@kernel()
 def _wrap(index, m):
     """The cell index modulo the cells per period (unchanged on an open axis)."""
     if m <= 0:
@@ -161,7 +161,7 @@ def _wrap(index, m):
     return r + m if r < 0 else r
 
 
-@nb.njit(cache=True)
+@kernel()
 def cell_of(P, g, l_x, l_y, l_z, x_abs, y_abs, z_abs, t):
     """The lattice indices (unwrapped) of the cell of generation g that holds the absolute point (x, y, z) at time t:
     the lattice moves with the mean flow V along y."""
@@ -173,7 +173,7 @@ def cell_of(P, g, l_x, l_y, l_z, x_abs, y_abs, z_abs, t):
     return ix, iy, iz
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def enter_cell(F, I, i, P, g, ix, iy, iz, entry):
     """Put particle i into the cell (ix, iy, iz) of generation g, entered through boundary ``entry``: its bounds,
     its generation's bounds and the fluid velocity it sees. False if the turbulence there is undefined."""
@@ -216,7 +216,7 @@ def enter_cell(F, I, i, P, g, ix, iy, iz, entry):
     return True
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def coherent_eddy(F, I, i, t, P, first):
     """Particle i (re-based at t) meets its next cell: the one holding it at t (``first``), or the one beyond the
     boundary F[i, EXIT] whose crossing is now. False if the turbulence there is undefined."""
@@ -262,12 +262,12 @@ def coherent_eddy(F, I, i, t, P, first):
     return enter_cell(F, I, i, P, I[i, GEN], ix, iy, iz, 2 * axis + (1 - code % 2))
 
 
-@nb.njit(cache=True)
+@kernel()
 def _g(alpha, beta, gam, tau, s):
     return alpha + beta * s + gam * (-math.expm1(-s / tau))
 
 
-@nb.njit(cache=True)
+@kernel()
 def first_crossing(alpha, beta, gam, tau, on_entry, limit):
     """The smallest s >= 0 at which g(s) = alpha + beta s + gam (1 - e^(-s/tau)) is <= 0 (inf: never, or not before
     ``limit``, another boundary's crossing), given g(0) = alpha >= 0 (the particle inside). ``on_entry``: the
@@ -331,7 +331,7 @@ def first_crossing(alpha, beta, gam, tau, on_entry, limit):
     return _refine(alpha, beta, gam, tau, lo, hi)
 
 
-@nb.njit(cache=True)
+@kernel()
 def _refine(alpha, beta, gam, tau, lo, hi):
     """The root of g on [lo, hi], where g(lo) > 0 (or lo = 0 on the boundary) and g is monotone decreasing; the end
     with g <= 0 is returned, within a few ulps of the root, or where g is flat against its terms, within the
@@ -390,7 +390,7 @@ def _refine(alpha, beta, gam, tau, lo, hi):
     return hi
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def cell_exit(F, i, t, P, t_before):
     """Particle i (re-based at t, its drag set): the time of its first crossing of its cell's boundary into F[i,
     T_EDDY], and which boundary into F[i, EXIT], where that crossing is before ``t_before`` (the path's next change,
@@ -452,7 +452,7 @@ def enter_next_cell(F, I, i, t, P, first):
     return coherent_eddy(F, I, i, t, P, first) if not P.flags.writeable else False
 
 
-@overload(enter_next_cell, jit_options={"cache": True})
+@overload(enter_next_cell, jit_options=JIT_OPTIONS)
 def _enter_next_cell(F, I, i, t, P, first):
     if P.mutable:
         return lambda F, I, i, t, P, first: False
@@ -465,7 +465,7 @@ def find_cell_exit(F, i, t, P, t_before):
         cell_exit(F, i, t, P, t_before)
 
 
-@overload(find_cell_exit, jit_options={"cache": True})
+@overload(find_cell_exit, jit_options=JIT_OPTIONS)
 def _find_cell_exit(F, i, t, P, t_before):
     if P.mutable:
         return lambda F, i, t, P, t_before: None

@@ -12,10 +12,10 @@ number of threads.
 import math
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
 from .events import own_events_before
+from .jit import kernel
 from .layout import A, P_BALLISTIC, P_ORIGIN_Y, SPECIES, T0, T_EDDY, T_REFRESH, TAU, V0, X0, X_RELEASE
 from .motion import path_weights, weights_from_decay
 from .stats import NCHUNK, NQ, Q_DX, Q_DY, Q_DY2, Q_DZ, Q_N, Q_U2, Q_UX, Q_UY, Q_UY2, Q_UZ, Q_X2, Q_Y, Q_Y2
@@ -57,7 +57,7 @@ def sample_buffers(n, n_species, n_stations) -> SampleBuffers:
                          np.full(max(n_stations, 1), -1, np.int64), decay)
 
 
-@nb.njit(cache=True, nogil=True, _nrt=False)
+@kernel(nogil=True, _nrt=False)
 def sample_chunks(c_lo, c_hi, F, I, key, P, uref, vbuf, mbuf, rbuf, bad, lag0, decay, n_lag, k0, nb_, dt,
                   own_events):
     """Chunks c_lo .. c_hi - 1 of the batch of samples k0 .. k0 + nb_ - 1 at t_k = k dt (see the module docstring):
@@ -181,14 +181,14 @@ def sample_chunks(c_lo, c_hi, F, I, key, P, uref, vbuf, mbuf, rbuf, bad, lag0, d
                 mbuf[c, b, 0, Q_DY2] = s_dy2
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def start_batch(station_k, lag0, k0):
     """Before :func:`sample_chunks`: the lag of the batch's first sample for each station started before it."""
     for st in range(station_k.shape[0]):
         lag0[st] = k0 - station_k[st] if station_k[st] >= 0 else -1
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def finish_batch(I, times, moments, station_y, station_k, uref, r11, vbuf, mbuf, rbuf, bad, lag0, k0, nb_, dt):
     """After every chunk of the batch: the chunks' sums in chunk order (the same statistics on any number of threads),
     then the stations that the puff's mean height (all species) reaches inside the batch: every particle's lateral
@@ -255,7 +255,7 @@ def finish_args(state, obs, buf):
             buf.rbuf, buf.bad, buf.lag0)
 
 
-@nb.njit(cache=True)
+@kernel()
 def evaluate_all(F, P, t):
     """Positions and velocities (N, 3) of every particle at time ``t`` (for snapshots)."""
     n = F.shape[0]

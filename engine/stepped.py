@@ -31,12 +31,12 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba as nb
 import numpy as np
 
 from .calendar import heap_grow, heap_pop, heap_push
 from .contact import resolve, separate_pressed
 from .events import next_refresh, own_event
+from .jit import kernel
 from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CONTACT_DURATION, P_DRAG_MODE, P_NU, P_PERIODS,
                      P_RECORD, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
 from .motion import move_to, path_weights, set_drag
@@ -57,7 +57,7 @@ KIND_OWN = 1
 OVERLAP_TOLERANCE = 1e-9   # of sigma: closer than this counts as touching, not as an overlap a step missed
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel(_nrt=False)
 def _straight_contact(xb, ub, tb, i, j, t, t_end, sigma, periods):
     """First time in [t, t_end) at which the straight lines x_b + u_b (s - t_b) of i and j come within sigma while
     approaching; inf if none (the quadratic root, in the stable form)."""
@@ -85,7 +85,7 @@ def _straight_contact(xb, ub, tb, i, j, t, t_end, sigma, periods):
     return t + h
 
 
-@nb.njit(cache=True)
+@kernel()
 def step_pairs(F, P, t, dt, kind, value, xb, ub, tb, counters):
     """Steps 1, 2 and 4 of a step starting at t: the detection lines (xb, ub at tb = t) of every particle, the
     neighbour pairs by the rule (kind "k": value nearest; "r": within value d_max; "reach": sigma + (s_i + s_j) dt,
@@ -183,7 +183,7 @@ class StepQueue(NamedTuple):
     ints: np.ndarray         # queue size
 
 
-@nb.njit(cache=True)
+@kernel()
 def step_queue(F, I, P, pi, pj, m, xb, ub, tb, cstamp, t, t_end, q_old, counters):
     """Step 3: the detected contacts of the neighbour pairs and the particles' own events before t_end, queued; the
     neighbour lists for re-prediction. Returns the StepQueue."""
@@ -231,7 +231,7 @@ def step_queue(F, I, P, pi, pj, m, xb, ub, tb, cstamp, t, t_end, q_old, counters
     return StepQueue(ht, hd, nb_start, nb_list, ints)
 
 
-@nb.njit(cache=True)
+@kernel()
 def run_step(F, I, key, P, obs, sbuf, sq, xb, ub, tb, cstamp, counters, log_t, log_i, log_j, n_log, k, k_stop,
              t_stop_step, t_end, dt):
     """The events of the step up to min(t_end, the step's end) in time order, with the samples that fall in it (as
