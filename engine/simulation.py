@@ -300,6 +300,9 @@ def _check_overlaps(params, positions, diameters):
     from .neighbours import pairs_within
 
     periods = np.array([params.lateral_period or 0.0, params.vertical_period or 0.0, params.lateral_period or 0.0])
+    # read-only where the run's P is (engine/state.py: physics_from), as the periods the collision kernels slice from
+    # P are: build_grid is then compiled for one type of periods, not two (coherent eddies with collisions)
+    periods.flags.writeable = params.eddy_model != "coherent"
     pi, pj = pairs_within(positions, 0.5 * diameters, periods)
     if len(pi) == 0:
         return
