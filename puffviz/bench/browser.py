@@ -21,8 +21,6 @@ import numpy as np
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-# with ``panel serve``: Bokeh's session lifetimes as ``puffviz app`` sets them (see puffviz.app.serve)
-SESSION_FLAGS = ["--check-unused-sessions", "1000", "--unused-session-lifetime", "15000"]
 
 
 def chromium_executable() -> str | None:
@@ -81,9 +79,12 @@ class ServedApp:
         if app_file is None:
             cmd = [sys.executable, "-m", "puffviz", "app", "--port", str(self.port), "--address", "127.0.0.1"]
         else:
+            # Bokeh's session lifetimes as ``puffviz app`` sets them
+            from ..app.serve import SESSION_CHECK_MS, SESSION_LIFETIME_MS
             cmd = [sys.executable, "-m", "panel", "serve", str(app_file), "--warm", "--port", str(self.port),
                    "--address", "127.0.0.1", "--allow-websocket-origin", f"127.0.0.1:{self.port}", "--liveness",
-                   *SESSION_FLAGS]
+                   "--check-unused-sessions", str(SESSION_CHECK_MS), "--unused-session-lifetime",
+                   str(SESSION_LIFETIME_MS)]
         if log_path is None:
             self._log = tempfile.NamedTemporaryFile(prefix="puffviz-served-", suffix=".log", delete=False)
             self.log_path = self._log.name
