@@ -36,6 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import ahead
 from .calendar import heap_grow, heap_pop, heap_push
 from .contact import MAX_ITERATIONS, predict_contact, resolve, separate_pressed
 from .events import next_refresh, own_event
@@ -910,6 +911,27 @@ class Collider:
         self.log_i = np.zeros(1024, np.int64)
         self.log_j = np.zeros(1024, np.int64)
         self.n_log = 0
+        self.ahead = None       # the event loop compiling in a child process (compile_ahead)
+
+    def compile_ahead(self, state, phys, obs, sbuf, dt):
+        """On a first start, have a child process compile the event loop (:func:`run_block`) for this run's
+        argument types while this process compiles the rest (engine/ahead.py); the arrays' types do not change with
+        their sizes, so these arguments type the loop as its first call will. Call before any kernel compiles."""
+        if ahead.enabled():
+            self.ahead = ahead.compile_ahead("engine.collisions", "run_block",
+                                             self.event_loop_args(state, phys, obs, sbuf, 0, 1, 0.0, dt))
+
+    def event_loop_args(self, state, phys, obs, sbuf, k, k_stop, t_end, dt):
+        """The arguments of :func:`run_block` for the block in progress (one place for the call and for the
+        signature compiled ahead)."""
+        ws = self.workspace
+        blk = self.block
+        return (state.F, state.I, state.key, phys, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref,
+                obs.r11, obs.collisions, sbuf.vbuf, sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0, sbuf.decay, ws.grid,
+                ws.fast_grid, ws.cen, ws.reserve, ws.extent, ws.version, ws.ids, ws.fast, ws.mv_head, ws.mv_used,
+                ws.nb_start, ws.ov_head, ws.n_ov, blk.pi, blk.pj, blk.nb_list, blk.ov_next, blk.ov_val, blk.mv_next,
+                blk.mv_item, blk.mv_ver, blk.big, blk.ht, blk.hd, blk.scal, blk.ints, self.counters, self.log_t,
+                self.log_i, self.log_j, self.n_log, k, k_stop, t_end, dt)
 
     def run(self, state, phys, obs, sbuf, k, k_stop, t, t_end, dt):
         """Advance from t to t_end, taking samples k < k_stop at k dt. Returns (next sample index, bad particle or -1).
@@ -923,16 +945,13 @@ class Collider:
         cap = self.block_cap
         while True:
             if self.block_in_progress:
-                ws = self.workspace
                 blk = self.block
+                if self.ahead is not None:
+                    self.ahead.wait()    # the event loop compiled in a child process (a first start: engine/ahead.py)
+                    self.ahead = None
                 (pi, pj, ov_next, ov_val, mv_next, mv_item, mv_ver, big, ht, hd, self.log_t, self.log_i, self.log_j,
-                 self.n_log, k, t, status) = run_block(
-                    state.F, state.I, state.key, phys, obs.times, obs.moments, obs.station_y, obs.station_k, obs.uref,
-                    obs.r11, obs.collisions, sbuf.vbuf, sbuf.mbuf, sbuf.rbuf, sbuf.bad, sbuf.lag0, sbuf.decay,
-                    ws.grid, ws.fast_grid, ws.cen, ws.reserve, ws.extent, ws.version, ws.ids, ws.fast, ws.mv_head,
-                    ws.mv_used, ws.nb_start, ws.ov_head, ws.n_ov, blk.pi, blk.pj, blk.nb_list, blk.ov_next,
-                    blk.ov_val, blk.mv_next, blk.mv_item, blk.mv_ver, blk.big, blk.ht, blk.hd, blk.scal, blk.ints,
-                    self.counters, self.log_t, self.log_i, self.log_j, self.n_log, k, k_stop, t_end, dt)
+                 self.n_log, k, t, status) = run_block(*self.event_loop_args(state, phys, obs, sbuf, k, k_stop,
+                                                                             t_end, dt))
                 self.block = blk._replace(pi=pi, pj=pj, ov_next=ov_next, ov_val=ov_val, mv_next=mv_next,
                                           mv_item=mv_item, mv_ver=mv_ver, big=big, ht=ht, hd=hd)
                 if status < 0:

@@ -99,15 +99,19 @@ class Simulation:
         )
         self._buffers = sample_buffers(n, n_species, n_st)
         self._collider = None
+        if params.collisions and params.collision_detection != "stepped":
+            from .collisions import Collider
+            self._collider = Collider(self)
+            self._collider.compile_ahead(state, self._phys, self._obs, self._buffers, params.sample_interval)
+        if params.collisions:
+            # after the compile ahead has started: the check compiles the cell grid's kernels (some 4 s cold)
+            _check_overlaps(params, np.ascontiguousarray(state.F[:, X0:X0 + 3]), state.F[:, DIAMETER].copy())
         bad = start_particles(state.F, state.I, state.key, self._phys)
         if bad >= 0:
             raise ValueError(self._undefined_turbulence(bad))
         if params.collisions and params.collision_detection == "stepped":
             from .stepped import SteppedCollider
             self._collider = SteppedCollider(self)
-        elif params.collisions:
-            from .collisions import Collider
-            self._collider = Collider(self)
         self.advance(0.0)
 
     # ------------------------------------------------------------------ construction
@@ -147,7 +151,6 @@ class Simulation:
         origin = positions.mean(axis=0)
         if params.collisions:
             _check_periods(params, diameters)
-            _check_overlaps(params, positions - origin, diameters)
         state = new_state(params, positions - origin, velocities, diameters, densities, species, int(seed))
         return cls(params, state, int(seed), int(species.max()) + 1, origin)
 
