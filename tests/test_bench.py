@@ -124,16 +124,32 @@ def test_compile_section_lists_kernels_and_a_scene_without_collisions_compiles_n
     comp = json.loads((report / "results.json").read_text())["sections"]["compile"]
     free, coll = comp["without collisions"], comp["with collisions"]
     assert free["collision_kernels"] == []
-    for run in (free, coll):
-        partition = [k for k in run["cold"][0]["kernels"] if k.startswith("engine.partition.")]
+    for cold in (free["cold"][0], coll["one_process"][0]):
+        partition = [k for k in cold["kernels"] if k.startswith("engine.partition.")]
         assert partition and all(k.endswith("<locals>.<lambda>") for k in partition), partition
     assert "engine.collisions.run_block" in coll["collision_kernels"]
     # each engine kernel is compiled once, for one signature: numba's compile events count it (a counter started at
-    # a literal 0 in block_pairs compiled sweep_rows, scan_far_into, scan_far, extended and _grow_pairs twice)
+    # a literal 0 in block_pairs compiled sweep_rows, scan_far_into, scan_far, extended and _grow_pairs twice); a
+    # compile ahead in a second process relies on it (engine/ahead.py)
     assert free["compiled_more_than_once"] == {} and coll["compiled_more_than_once"] == {}, \
         (free["compiled_more_than_once"], coll["compiled_more_than_once"])
     assert free["cold"][0]["kernels"] and free["cold"][0]["compile_s"] > 0
     assert coll["warm"][0]["compile_s"] == 0.0          # the second process loads every kernel from the cache
+
+
+def test_a_cold_start_with_collisions_loads_the_event_loop_its_child_compiled_and_runs_the_same(report):
+    """The default cold start with collisions: a child compiled the event loop (engine/ahead.py), so this process's
+    compile events have no run_block, the one-process run's have it, and all runs (compiled ahead, in one process,
+    from the filled cache) give the same statistics and collision log, hash for hash. Without collisions there is no
+    Collider and nothing is compiled ahead."""
+    comp = json.loads((report / "results.json").read_text())["sections"]["compile"]
+    free, coll = comp["without collisions"], comp["with collisions"]
+    cold, single = coll["cold"][0], coll["one_process"][0]
+    assert [(j["kernel"], j["state"]) for j in cold["ahead"]] == [("engine.collisions.run_block", "done")]
+    assert "engine.collisions.run_block" not in cold["kernels"]
+    assert "engine.collisions.run_block" in single["kernels"] and single["ahead"] == []
+    assert len(coll["result_shas"]) == 1 and len(free["result_shas"]) == 1
+    assert free["cold"][0]["ahead"] == []
 
 
 def test_peer_edmd_folder_is_checked_before_anything_runs(tmp_path, capsys):
