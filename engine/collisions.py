@@ -911,15 +911,15 @@ class Collider:
         self.log_i = np.zeros(1024, np.int64)
         self.log_j = np.zeros(1024, np.int64)
         self.n_log = 0
-        self.ahead = None       # the event loop compiling in a child process (compile_ahead)
+        self.ahead = None       # the event loop compiling in a child process (begin)
 
-    def compile_ahead(self, state, phys, obs, sbuf, dt):
-        """On a first start, have a child process compile the event loop (:func:`run_block`) for this run's
-        argument types while this process compiles the rest (engine/ahead.py); the arrays' types do not change with
-        their sizes, so these arguments type the loop as its first call will. Call before any kernel compiles."""
-        if ahead.enabled():
-            self.ahead = ahead.compile_ahead("engine.collisions", "run_block",
-                                             self.event_loop_args(state, phys, obs, sbuf, 0, 1, 0.0, dt))
+    def begin(self, state, phys, obs, sbuf, dt):
+        """Before any kernel of the run compiles: on a process's first start, have a child process compile the event
+        loop (:func:`run_block`) for this run's argument types while this process compiles the rest
+        (engine/ahead.py: begin_run). The arrays' types do not change with their sizes, so these arguments type the
+        loop as its first call will."""
+        self.ahead = ahead.begin_run("engine.collisions", "run_block",
+                                     self.event_loop_args(state, phys, obs, sbuf, 0, 1, 0.0, dt))
 
     def event_loop_args(self, state, phys, obs, sbuf, k, k_stop, t_end, dt):
         """The arguments of :func:`run_block` for the block in progress (one place for the call and for the

@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .ahead import begin_run
 from .events import start_particles
 from .independent import run_independent
 from .layout import COLLISIONS, DIAMETER, EDDIES, OMEGA, SPECIES, STAMP, UF, X0
@@ -99,10 +100,14 @@ class Simulation:
         )
         self._buffers = sample_buffers(n, n_species, n_st)
         self._collider = None
+        # before anything compiles: the event loop of a first start compiled in a child process meanwhile, and a run
+        # that would compile other signatures waits for such a child (engine/ahead.py)
         if params.collisions and params.collision_detection != "stepped":
             from .collisions import Collider
             self._collider = Collider(self)
-            self._collider.compile_ahead(state, self._phys, self._obs, self._buffers, params.sample_interval)
+            self._collider.begin(state, self._phys, self._obs, self._buffers, params.sample_interval)
+        else:
+            begin_run()
         if params.collisions:
             # after the compile ahead has started: the check compiles the cell grid's kernels (some 4 s cold)
             _check_overlaps(params, np.ascontiguousarray(state.F[:, X0:X0 + 3]), state.F[:, DIAMETER].copy())

@@ -14,6 +14,11 @@ from pathlib import Path
 if int(os.environ.get("NUMBA_NUM_THREADS") or os.cpu_count() or 1) < 2:
     os.environ["NUMBA_NUM_THREADS"] = "2"
 
+# no compile ahead in the test process and the processes it starts (engine/ahead.py): a test session compiles kernels
+# of every kind of run, some called directly, while a child would be saving the first run's; the tests of the
+# compile ahead turn it on where they start the processes that use it
+os.environ["PUFFVIZ_COMPILE_AHEAD"] = "0"
+
 # tests/engine/ mirrors the engine package and has no __init__.py, and pytest puts tests/ at the front of sys.path
 # for this conftest: a bare ``import engine`` would then find tests/engine as a namespace package before an
 # editable install's finder is asked. Putting the repository root first makes ``import engine`` the real package

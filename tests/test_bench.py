@@ -148,7 +148,11 @@ def test_a_cold_start_with_collisions_loads_the_event_loop_its_child_compiled_an
     assert [(j["kernel"], j["state"]) for j in cold["ahead"]] == [("engine.collisions.run_block", "done")]
     assert "engine.collisions.run_block" not in cold["kernels"]
     assert "engine.collisions.run_block" in single["kernels"] and single["ahead"] == []
+    # the later start finds the child's marker and starts none
+    assert [(j["kernel"], j["state"]) for j in coll["warm"][0]["ahead"]] == [("engine.collisions.run_block",
+                                                                             "cached")]
     assert len(coll["result_shas"]) == 1 and len(free["result_shas"]) == 1
+    assert cold["collisions"] > 0 and cold["logged"] == cold["collisions"]      # the hash holds a real log
     assert free["cold"][0]["ahead"] == []
 
 

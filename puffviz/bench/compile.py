@@ -53,27 +53,29 @@ import hashlib
 import numpy as np
 from engine import ahead
 digest = hashlib.sha256()
-for a in list(sim.statistics()) + [sim.collision_log()]:
+for a in list(sim.statistics()) + list(sim.snapshot()[1:]) + [sim.collision_log()]:
     digest.update(np.ascontiguousarray(a).tobytes())
 print("BENCH-JSON " + json.dumps({"import_s": t1 - t0, "build_s": t2 - t1, "advance_s": t3 - t2,
                                   "compile_s": sum(own.values()), "kernels": own, "compilations": count,
-                                  "result_sha": digest.hexdigest()[:16], "ahead": ahead.jobs()}))
+                                  "result_sha": digest.hexdigest()[:16], "ahead": ahead.jobs(),
+                                  "collisions": sim.counters["collisions"], "logged": len(sim.collision_log())}))
 """
 
 
-AHEAD_OFF = {"PUFFVIZ_COMPILE_AHEAD": "0"}
+AHEAD = {"default": {"PUFFVIZ_COMPILE_AHEAD": "1"}, "one process": {"PUFFVIZ_COMPILE_AHEAD": "0"}}
 
 
 def _fresh(changes: dict, t_end: float, cache: str, env: dict | None = None) -> dict:
     return run_script(SCRIPT, {"changes": changes, "t_end": t_end}, cache, env)
 
 
-def _cold_and_warm(changes: dict, t_end: float, env: dict | None) -> tuple:
-    """A cold start in a fresh process with an empty cache, then a later start with the cache it left."""
+def _cold(changes: dict, t_end: float, env: dict, warm_too: bool) -> tuple:
+    """A cold start in a fresh process with an empty cache, and (``warm_too``) a later start with the cache it
+    left."""
     d = tempfile.mkdtemp(prefix="puffviz-bench-compile-")
     try:
         cold = _fresh(changes, t_end, d, env)
-        warm = _fresh(changes, t_end, d, env)
+        warm = _fresh(changes, t_end, d, env) if warm_too else None
     finally:
         shutil.rmtree(d, ignore_errors=True)
     return cold, warm
@@ -88,7 +90,7 @@ def section_compile(cfg) -> SectionResult:
     md, data, summary = [], {}, []
     rows = []
     for coll in (False, True):
-        changes = dict(changes_n, collisions=coll)
+        changes = dict(changes_n, collisions=coll, record_collisions=coll)     # the log in the result's hash
         label = "with collisions" if coll else "without collisions"
         cold, warm, single = [], [], []
         for r in range(repeats):
@@ -96,12 +98,12 @@ def section_compile(cfg) -> SectionResult:
             for mode in (order if coll else ("default",)):
                 cfg.log(f"  compile: copper {label}, fresh process, empty numba cache ({r + 1}/{repeats})"
                         + (f", {'compiled ahead' if mode == 'default' else 'in one process'}" if coll else ""))
+                c, w = _cold(changes, t_end, AHEAD[mode], warm_too=mode == "default")
                 if mode == "default":
-                    c, w = _cold_and_warm(changes, t_end, None)
                     cold.append(c)
                     warm.append(w)
                 else:
-                    single.append(_cold_and_warm(changes, t_end, AHEAD_OFF)[0])
+                    single.append(c)
         # what compiling adds to a first start: the cold process less the later one (paired by repeat)
         added = stats([c["process_s"] - w["process_s"] for c, w in zip(cold, warm)])
         ps = stats([c["process_s"] for c in cold])
