@@ -9,9 +9,10 @@ first (it loads them from the cache the first has just written instead of compil
 the shorter wait: side by side, the two compiled the shared kernels twice and took each other's core (on a fresh
 2-core machine a page played after 26.8 s without collisions and 59.3 s with them; one after the other, 18.3 s and
 54.5 s). The second, a first start with collisions, compiles the event loop in a process of its own meanwhile, on
-the other core (engine/ahead.py): its count of kernels then stands still for a while. Each child reports every kernel it compiles; :func:`status` gives the page what to show ("first start
-only": what is being waited for, how many kernels are done, how long it has taken), and :func:`wait` lets a
-session's worker wait for the kernels its run needs, after which building the run loads them from the cache.
+the other core (engine/ahead.py): its count of kernels then stands still for a while. Each child reports every
+kernel it compiles; :func:`status` gives the page what to show ("first start only": what is being waited for, how
+many kernels are done, how long it has taken), and :func:`wait` lets a session's worker wait for the kernels its run
+needs, after which building the run loads them from the cache.
 
 A child that fails (or cannot start) is reported as failed and the session builds its run itself, compiling in
 its own thread as before: slower, never wrong.

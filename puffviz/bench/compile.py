@@ -8,8 +8,8 @@ times. With collisions a first start compiles the event loop in a second process
 the same cold start is also run in one process (PUFFVIZ_COMPILE_AHEAD=0), alternating which comes first: its wall
 time is the baseline, and numba's compile events there give each kernel's own compile time (exclusive of the kernels
 it calls, which compile inside it) with every kernel in one process. The list shows where a cold start goes, and
-that a scene without collisions compiles no collision kernel. Every run prints a hash of its statistics and
-collision log: compiled ahead or not, cold or warm, the run is the same.
+that a scene without collisions compiles no collision kernel. Every run prints a hash of its statistics, final
+snapshot and collision log: compiled ahead or not, cold or warm, the run is the same.
 """
 
 from __future__ import annotations
@@ -106,6 +106,9 @@ def section_compile(cfg) -> SectionResult:
                     single.append(c)
         # what compiling adds to a first start: the cold process less the later one (paired by repeat)
         added = stats([c["process_s"] - w["process_s"] for c, w in zip(cold, warm)])
+        # the same measure in one process: its cold start less the later start of its repeat (the same cache
+        # contents, so the same later start)
+        one_added = stats([s["process_s"] - w["process_s"] for s, w in zip(single, warm)]) if single else None
         ps = stats([c["process_s"] for c in cold])
         ws = stats([w["process_s"] for w in warm])
         wc = stats([w["compile_s"] for w in warm])
@@ -122,7 +125,8 @@ def section_compile(cfg) -> SectionResult:
         target = TARGET_COLD_S[coll]
         verdict = "met" if added["median"] <= target else "not met"
         one = stats([c["process_s"] for c in single]) if single else None
-        rows.append([label, f"{fmt_t(added)} (target ≤ {target:g}: {verdict})", fmt_t(ps),
+        rows.append([label, f"{fmt_t(added)} (target ≤ {target:g}: {verdict})"
+                     + (f"; in one process {fmt_t(one_added)}" if one_added else ""), fmt_t(ps),
                      fmt_t(one) if one else "–", fmt_t(cs), fmt_t(ws), fmt_t(wc), f"{len(kernels)}",
                      f"{len(collision_kernels)}"])
         top = sorted(kernels.items(), key=lambda kv: -kv[1])
@@ -134,19 +138,20 @@ def section_compile(cfg) -> SectionResult:
         shas = sorted({r["result_sha"] for r in cold + warm + single})
         if coll:
             ahead_s = [j["child_seconds"] for c in cold for j in c["ahead"] if j["child_seconds"] is not None]
-            md.append(f"\nCompiled ahead: the event loop's child took {fmt_t(stats(ahead_s)) if ahead_s else '–'} s "
-                      f"(wall); the cold process itself compiled {fmt_t(stats([c['compile_s'] for c in cold]))} s "
+            md.append(f"\nCompiled ahead: the event loop's child compiled for "
+                      f"{fmt_t(stats(ahead_s)) if ahead_s else '–'} s (by its own clock); the cold process itself compiled {fmt_t(stats([c['compile_s'] for c in cold]))} s "
                       f"(numba's events), {len(cold[0]['kernels'])} kernels. One process against compiled ahead, "
                       f"whole cold process: {one['median'] / ps['median']:.2f}x.\n")
         md.append(f"\nResult hashes of every run ({label}): {', '.join(shas)}"
                   f"{' (all the same)' if len(shas) == 1 else ' (THEY DIFFER)'}.\n")
         data[label] = {"cold": cold, "warm": warm, "one_process": single, "compile": cs, "added": added,
+                       "one_process_added": one_added,
                        "cold_process": ps, "one_process_cold": one, "warm_process": ws,
                        "collision_kernels": collision_kernels, "compiled_more_than_once": repeated,
                        "result_shas": shas, "target_s": target}
         summary.append([f"copper {label}: compile on a first start, empty numba cache (s)",
                         f"{fmt_t(added)} (first start less a later one)"
-                        + (f"; in one process {fmt_t(one)} s in all" if one else "")
+                        + (f"; in one process {fmt_t(one_added)}" if one_added else "")
                         + f"; a later start {fmt_t(ws)} s in all"])
     head = (f"Fresh processes running copper ({changes_n['particles']:,} particles, to t = {t_end} s: the kernels "
             f"of a full run, little simulation), {repeats} repeat(s), median (min..max). Compile on a first start: "
