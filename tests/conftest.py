@@ -3,9 +3,15 @@
 Nothing here calls the engine: these are the reference values the tests compare the engine against.
 """
 
+import contextlib
 import math
 import os
+import shutil
+import signal
+import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 # at least two numba threads, even on a one-core machine or with NUMBA_NUM_THREADS=1 (the threads then share a core),
@@ -29,6 +35,10 @@ if sys.path[:1] != [_ROOT]:
 
 import pytest
 from scipy.optimize import brentq
+
+# seconds the quick bench (tests/test_bench.py) may take, started at collection, before its tests give up on it: on
+# this project's 2-core machine it takes 6-8 minutes beside the rest of the suite
+QUICK_BENCH_LIMIT_S = 2400.0
 
 AIR_DENSITY = 1.205            # kg/m³
 AIR_KINEMATIC_VISCOSITY = 14.93e-6  # m²/s
@@ -107,3 +117,76 @@ def warm_engine():
     from puffviz.bench.app import warm_engine as warm
 
     warm()
+
+
+class QuickBench:
+    """``puffviz bench --quick`` in a process of its own, started as soon as the session has collected a test that
+    reads its report (tests/test_bench.py), so that its cold starts, browser sections and compile work run beside
+    the rest of the suite on the machine's second core instead of after it (a third of the suite's time when it ran
+    in the test process).
+
+    It gets a numba cache folder of its own: numba's cache index is read, extended and written back without a lock,
+    so two processes that compile and save kernels of other signatures into one folder at the same time could leave
+    an entry pointing at the wrong code (engine/ahead.py). Its output goes to a log whose end is shown if it fails.
+    """
+
+    def __init__(self):
+        self.folder = Path(tempfile.mkdtemp(prefix="puffviz-quick-bench-"))
+        self.out = self.folder / "report"
+        self.log = self.folder / "bench.log"
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(self.folder / "numba-cache")}
+        with open(self.log, "wb") as log:
+            self.proc = subprocess.Popen([sys.executable, "-m", "puffviz", "bench", "--quick", "--out", str(self.out)],
+                                         stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                         cwd=_ROOT, start_new_session=True)
+        self.started = time.monotonic()
+
+    def report(self) -> Path:
+        """The report folder once the bench has ended with status 0; a test failure with the log's end otherwise."""
+        try:
+            rc = self.proc.wait(timeout=max(1.0, QUICK_BENCH_LIMIT_S - (time.monotonic() - self.started)))
+        except subprocess.TimeoutExpired:
+            self.stop()
+            pytest.fail(f"puffviz bench --quick ran past {QUICK_BENCH_LIMIT_S:.0f} s:\n{self.log_tail()}")
+        if rc != 0:
+            pytest.fail(f"puffviz bench --quick ended with status {rc}:\n{self.log_tail()}")
+        return self.out
+
+    def log_tail(self, chars: int = 4000) -> str:
+        return self.log.read_text(errors="replace")[-chars:]
+
+    def stop(self):
+        """End the bench and everything it started (its own process group), and remove its folder."""
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+_QUICK_BENCH = pytest.StashKey[QuickBench]()
+
+
+def pytest_collection_finish(session):
+    if any("quick_bench_report" in getattr(item, "fixturenames", ()) for item in session.items):
+        session.config.stash[_QUICK_BENCH] = QuickBench()
+
+
+def pytest_unconfigure(config):
+    bench = config.stash.get(_QUICK_BENCH, None)
+    if bench is not None:
+        bench.stop()
+
+
+@pytest.fixture(scope="session")
+def quick_bench_report(request):
+    """The folder of ``puffviz bench --quick``'s report (started at collection, see :class:`QuickBench`)."""
+    bench = request.config.stash.get(_QUICK_BENCH, None)
+    if bench is None:
+        bench = request.config.stash[_QUICK_BENCH] = QuickBench()
+    return bench.report()

@@ -2,8 +2,8 @@
 property of the approximation — the error against an independent solve_ivp reference (eq. 1 with f continuous) falls
 at first order as the refresh interval shrinks — rather than the code agreeing with itself.
 
-The quick bench takes a minute or two: most of it is the cold start, which compiles every kernel in a fresh process
-with an empty numba cache.
+The quick bench takes six to eight minutes on two cores, beside the rest of the suite: most of it is the cold starts,
+which compile every kernel in fresh processes with empty numba caches, and the app's sections in Chromium.
 """
 
 import json
@@ -16,10 +16,10 @@ from puffviz.cli import main
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bench")
-    assert main(["bench", "--quick", "--out", str(out)]) == 0
-    return out
+def report(quick_bench_report):
+    """The quick bench's report folder: it runs in a process of its own from the start of the session
+    (tests/conftest.py: QuickBench), and a status other than 0 fails its tests with the end of its log."""
+    return quick_bench_report
 
 
 def test_report_and_plots_are_written(report):

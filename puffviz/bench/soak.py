@@ -91,6 +91,9 @@ def soak(seconds: float, baseline_at: float, log=print) -> dict:
                     restarts += 1
                 messages += page_messages(page)
             time.sleep(1.0)
+        # the level at the end as well: on a loaded machine a loop pass can outlast the sampling period, and the
+        # drift needs a sample at or after baseline_at
+        samples.append((time.monotonic() - t0, rss_bytes(server.proc.pid)))
         ran = [(p, pr.readout()) for p, pr, _ in tabs]
         errors = [e for _, _, errs in tabs for e in errs]
         waits = close_and_time_stops(server, tabs)
@@ -98,9 +101,10 @@ def soak(seconds: float, baseline_at: float, log=print) -> dict:
         text = server.log_text()
     t = np.array([s[0] for s in samples])
     rss = np.array([s[1] for s in samples], float)
-    base = float(rss[np.searchsorted(t, baseline_at)]) if len(t) and t[-1] >= baseline_at else float(rss[0])
-    after = rss[t >= baseline_at] if len(t) else rss
-    drift = float(after.max() / base - 1.0) if len(after) else 0.0
+    k = min(int(np.searchsorted(t, baseline_at)), len(t) - 1)
+    base = float(rss[k])
+    after = rss[k:]
+    drift = float(after.max() / base - 1.0)
     log(f"  soak: {seconds:.0f} s, {restarts} restarts, memory {base / 2**20:.0f} MiB at {baseline_at:.0f} s, "
         f"largest {after.max() / 2**20:.0f} MiB ({100 * drift:+.1f} %), stops {waits}, exit {rc}")
     return dict(seconds=seconds, restarts=restarts, rss_samples=samples, baseline_rss=base, drift=drift,
