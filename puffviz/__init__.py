@@ -33,11 +33,27 @@ was observed. For example::
 
     from puffviz import load_scene, run_scene
     results = run_scene(load_scene("classroom-puff"))      # RunResults: the statistics and a summary
+
+The names below are loaded on first use, so that a command imports only what it needs (``puffviz app`` starts
+compiling the engine's kernels before numba, Panel and VTK are imported).
 """
 
-from .analysis.run import run_scene
-from .observe import Puffs
-from .render.movie import render_movie
-from .scenes import Scene, SceneError, list_scenes, load_scene
+import importlib
+
+_HOMES = {"run_scene": ".analysis.run", "Puffs": ".observe", "render_movie": ".render.movie", "Scene": ".scenes",
+          "SceneError": ".scenes", "list_scenes": ".scenes", "load_scene": ".scenes"}
 
 __all__ = ["Puffs", "Scene", "SceneError", "list_scenes", "load_scene", "render_movie", "run_scene"]
+
+
+def __getattr__(name):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(home, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

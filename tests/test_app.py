@@ -19,7 +19,7 @@ pn = pytest.importorskip("panel")
 from panel.util import parse_query  # noqa: E402
 
 from puffviz.app import PuffApp, live_apps  # noqa: E402
-from puffviz.app.page import MAX_PARTICLES  # noqa: E402
+from puffviz.app.puffapp import MAX_PARTICLES  # noqa: E402
 from puffviz.app.serve import app_from_url, url_settings  # noqa: E402
 from puffviz.bench.browser import ServedApp  # noqa: E402
 from puffviz.scenes import load_scene  # noqa: E402

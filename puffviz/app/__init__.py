@@ -4,13 +4,32 @@
     gl.py       the process's one drawing thread (every VTK object of every session) and its encoding thread
     warmup.py   the engine's kernels compiled in the background from server start, with progress for the page
     gas.py      the gas lesson: speeds against Maxwell-Boltzmann, the collision rate against Enskog's
-    page.py     PuffApp: the controls, the picture, the readouts; takes the worker's frames
+    puffapp.py  PuffApp: the controls, the picture, the readouts; takes the worker's frames
     plots.py    the three Bokeh plots of one run
     orbit.py    the picture as a component that reports drags and wheel turns
     serve.py    the page of a served session (from its URL) and the server of ``puffviz app``
+
+The names below are loaded on first use: importing the package (or its light ``warmup`` module) does not import
+Panel, Bokeh and VTK, so that ``puffviz app`` starts compiling the engine's kernels before it spends seconds on
+those imports.
 """
 
-from .page import PuffApp, live_apps
-from .serve import URL_PARAMETERS, page, prepare, serve, shutdown
+import importlib
+
+_HOMES = {"PuffApp": ".puffapp", "live_apps": ".puffapp", "URL_PARAMETERS": ".serve", "page": ".serve",
+          "prepare": ".serve", "serve": ".serve", "shutdown": ".serve"}
 
 __all__ = ["URL_PARAMETERS", "PuffApp", "live_apps", "page", "prepare", "serve", "shutdown"]
+
+
+def __getattr__(name):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(home, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

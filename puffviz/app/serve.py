@@ -24,7 +24,7 @@ import panel as pn
 import param
 
 from . import warmup, worker
-from .page import PuffApp
+from .puffapp import PuffApp
 
 URL_PARAMETERS = {"scene": "scene", "particles": "particles", "collisions": "collisions", "compare": "compare",
                   "compare_sets": "compare_sets", "restitution": "e", "tangential_restitution": "beta", "seed": "seed",

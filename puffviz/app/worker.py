@@ -13,7 +13,7 @@ the rest of the time:
   drawing thread and the page's event loop in between);
 - slower (slow motion), simulated time follows wall time at the chosen rate and the picture rate stays the same.
 
-The page (:mod:`.page`) talks to the worker only through its public methods, which set values under a lock and wake
+The page (:mod:`.puffapp`) talks to the worker only through its public methods, which set values under a lock and wake
 the thread, and :meth:`PuffWorker.take`, which hands over the latest frame (older ones are dropped, never queued). A
 physics control rebuilds the run (and keeps playing if it was); a view control redraws the current state at once.
 Before the first run can be built on a fresh machine, the worker waits for the background compile

@@ -29,6 +29,11 @@ def build_parser() -> Parser:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["app"] and not {"-h", "--help"} & set(argv):
+        # the app's kernels start compiling before the parser is built, which imports the modules of every
+        # command's help and defaults (the bench's sections, the calibration: 2 s)
+        app.start_compiling()
     parser = build_parser()
     args = None
     try:
