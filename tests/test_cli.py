@@ -273,3 +273,34 @@ def test_figures_no_collisions_only_is_fig_1(tmp_path, capsys):
         assert not (tmp_path / name).exists(), name
     assert not (tmp_path / "runs" / "copper-collisions").exists()
     assert load_results(tmp_path / "runs" / "copper").collisions_enabled is False
+
+
+def test_the_app_command_starts_compiling_before_it_builds_its_parser(monkeypatch, capsys):
+    """`puffviz app` hands the engine's kernels to its compiling child first: building the parser imports the modules
+    of every command's help (seconds), and the compile is the first start's longest wait. Compared against the order
+    of the two calls, recorded; a bad port then stops the command with status 2 before anything is served."""
+    import puffviz.cli as cli
+    from puffviz.app import warmup
+
+    order = []
+    build = cli.build_parser
+    monkeypatch.setattr(warmup, "start", lambda *a, **k: order.append("compile"))
+    monkeypatch.setattr(cli, "build_parser", lambda: (order.append("parser"), build())[1])
+    assert main(["app", "--port", "notaport"]) == 2
+    assert order[:2] == ["compile", "parser"]
+    assert "--port" in capsys.readouterr().err
+    order.clear()
+    assert main(["run", "--help"]) == 0 and order == ["parser"]     # other commands compile nothing ahead
+
+
+def test_the_app_s_compile_module_imports_neither_numba_nor_the_app():
+    """What `puffviz app` imports before its compiling child starts: the standard library only, in a fresh
+    interpreter (numba alone takes a second and a half to import, Panel and VTK several)."""
+    import subprocess
+    import sys
+
+    heavy = ("numba", "engine", "panel", "bokeh", "vtk", "pyvista", "matplotlib", "scipy", "numpy")
+    script = ("import sys; import puffviz.cli.app, puffviz.app.warmup; "
+              f"print([m for m in {heavy!r} if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.strip() == "[]", out.stdout
