@@ -39,6 +39,7 @@ from scipy.optimize import brentq
 # seconds the quick bench (tests/test_bench.py) may take, started at collection, before its tests give up on it: on
 # this project's 2-core machine it takes 6-8 minutes beside the rest of the suite
 QUICK_BENCH_LIMIT_S = 2400.0
+BROWSER_SECTIONS = ("app", "soak")     # the quick bench's sections that serve the app to Chromium
 
 AIR_DENSITY = 1.205            # kg/m³
 AIR_KINEMATIC_VISCOSITY = 14.93e-6  # m²/s
@@ -125,6 +126,8 @@ class QuickBench:
     the rest of the suite on the machine's second core instead of after it (a third of the suite's time when it ran
     in the test process).
 
+    Its sections that serve the app to Chromium run first, while the suite runs the engine's tests: the suite's own
+    browser tests come later, and two apps served and measured at once on two cores answered clicks seconds late.
     It gets a numba cache folder of its own: numba's cache index is read, extended and written back without a lock,
     so two processes that compile and save kernels of other signatures into one folder at the same time could leave
     an entry pointing at the wrong code (engine/ahead.py). Its output goes to a log whose end is shown if it fails.
@@ -135,8 +138,11 @@ class QuickBench:
         self.out = self.folder / "report"
         self.log = self.folder / "bench.log"
         env = {**os.environ, "NUMBA_CACHE_DIR": str(self.folder / "numba-cache")}
+        from puffviz.bench import SECTIONS
+        sections = [*BROWSER_SECTIONS, *(k for k in SECTIONS if k not in BROWSER_SECTIONS)]
         with open(self.log, "wb") as log:
-            self.proc = subprocess.Popen([sys.executable, "-m", "puffviz", "bench", "--quick", "--out", str(self.out)],
+            self.proc = subprocess.Popen([sys.executable, "-m", "puffviz", "bench", "--quick", "--out", str(self.out),
+                                          "--sections", ",".join(sections)],
                                          stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                          cwd=_ROOT, start_new_session=True)
         self.started = time.monotonic()

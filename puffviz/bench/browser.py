@@ -288,7 +288,9 @@ def pause(page, probe: "PageProbe", timeout: float = 30.0) -> dict:
 
     Play and Pause are one toggle whose label follows the state, and a run that reaches its end turns it back to
     Play by itself: a run read as running can end before a click on "Pause" lands, and then there is no such button
-    to press. So this presses Pause only while there is one, and waits for a readout that is not running."""
+    to press. So this presses Pause only while there is one, and waits for a readout that is not running. A click
+    that landed is not repeated: on a loaded machine the server may take seconds to answer it, and a second click
+    answered after the first would play again."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -301,7 +303,8 @@ def pause(page, probe: "PageProbe", timeout: float = 30.0) -> dict:
         except PlaywrightTimeout:           # the label changed under us: the readout says what happened
             continue
         try:
-            return probe.wait_readout(lambda r: r["status"] != "running", timeout=5.0, after=probe.last_input())
+            return probe.wait_readout(lambda r: r["status"] != "running", timeout=max(0.1, end - time.monotonic()),
+                                      after=probe.last_input())
         except TimeoutError:
-            continue
+            break
     raise TimeoutError(f"the page did not stop within {timeout} s (last readout: {probe.readout()})")
