@@ -14,14 +14,10 @@ import pytest
 pytest.importorskip("panel")
 pytest.importorskip("playwright")
 
-from puffviz.bench.browser import (PageProbe, ServedApp, chromium_executable, free_port, launch_chromium,  # noqa: E402
-                                   press_play)
+from puffviz.bench.browser import PageProbe, chromium_executable, free_port, launch_chromium  # noqa: E402
+from puffviz.bench.soak import stop_round  # noqa: E402
 
 pytestmark = pytest.mark.skipif(chromium_executable() is None, reason="Chromium is not installed")
-
-# what glibc, the interpreter or VTK print when memory is freed wrongly or a thread dies badly
-BAD_EXIT = re.compile(r"corrupted|malloc|free\(\)|double free|Fatal Python error|Segmentation|Aborted|"
-                      r"Traceback|std::", re.I)
 
 
 @pytest.fixture
@@ -79,29 +75,11 @@ def test_first_start_shows_progress_then_the_puff(browser, tmp_path, warm_engine
 def test_sigterm_stops_cleanly_after_concurrent_restarts(browser):
     """Three tabs of `puffviz app` restart their runs (Reset, Play) at the same time, over and over, then close; the
     sessions' workers and views are freed, and SIGTERM ends the server with status 0 and nothing on its output that
-    tells of freed memory or a dying thread. (The 30-minute version is the ``soak`` bench section.)"""
-    with ServedApp(timeout=120) as server:
-        pages = []
-        for n in (401, 402, 403):
-            p = browser.new_page(viewport={"width": 1200, "height": 900})
-            p.goto(server.url(f"scene=classroom-puff&particles={n}&play=true&speed=300"))
-            probe = PageProbe(p)
-            probe.wait_readout(lambda r: r["seq"] >= 1, timeout=120)
-            pages.append((p, probe))
-        for _ in range(4):
-            for p, _probe in pages:
-                p.get_by_role("button", name="↺  Reset").click()
-            time.sleep(0.4)
-            for p, probe in pages:
-                if probe.readout()["status"] != "running":
-                    press_play(p)       # (a page reset while playing shows Pause already: nothing to press)
-            time.sleep(0.8)
-        for p, probe in pages:
-            assert probe.readout()["seq"] > 3
-            p.close()
-        time.sleep(4.0)             # the server notices the closed tabs (about 2 s) and stops their workers
-        rc = server.stop()
-        log = server.log_text()
-    assert rc == 0, f"exit status {rc}:\n{log[-3000:]}"
-    bad = BAD_EXIT.findall(log)
-    assert not bad, log[-3000:]
+    tells of freed memory or a dying thread. One round of the ``soak`` bench section's ten, on a small puff."""
+    r = stop_round(browser, query="scene=classroom-puff&particles=400&play=true&speed=300")
+    assert min(r["pictures"]) > 3, r["pictures"]
+    assert r["exit_status"] == 0, f"exit status {r['exit_status']}:\n{r['log_tail']}"
+    assert not r["bad_output"], r["log_tail"]
+    assert not r["page_errors"], r["page_errors"]
+    # every worker stopped after its tab closed (the server logs it; 30 s is the wait's limit, not the target)
+    assert all(w < 30 for w in r["stop_waits_s"]), r["stop_waits_s"]

@@ -10,6 +10,7 @@ on the server's output that tells of freed memory or a dying thread.
 
 from __future__ import annotations
 
+import contextlib
 import re
 import time
 
@@ -22,7 +23,8 @@ SOAK_S = 1800.0
 BASELINE_AT_S = 300.0
 MEMORY_TOLERANCE = 0.10
 STOP_WITHIN_S = 3.0
-STOP_ROUNDS = 10
+STOP_ROUNDS = 10                   # (none with --quick: the test suite runs one, tests/test_app_start.py)
+STOP_QUERY = "scene=copper&particles=4000&play=true"
 BAD_EXIT = re.compile(r"corrupted|malloc|free\(\)|double free|Fatal Python error|Segmentation|Aborted|"
                       r"Traceback|std::", re.I)
 STOPPED = re.compile(r"session worker stopped at ([0-9.]+)")
@@ -112,10 +114,11 @@ def soak(seconds: float, baseline_at: float, log=print) -> dict:
                 bad_output=BAD_EXIT.findall(text), final_times=[r["t"] for _, r in ran])
 
 
-def stop_round(browser) -> dict:
-    """Three tabs restarting at the same moment, over and over; closed; SIGTERM."""
+def stop_round(browser, query: str = STOP_QUERY) -> dict:
+    """Three tabs of ``query`` restarting at the same moment, over and over; closed; SIGTERM. (The test suite runs
+    one round of it on a small puff: tests/test_app_start.py.)"""
     with ServedApp(timeout=180) as server:
-        tabs = open_tabs(browser, server, "scene=copper&particles=4000&play=true")
+        tabs = open_tabs(browser, server, query)
         for _ in range(4):
             for page, _probe, _errors in tabs:
                 page.get_by_role("button", name="↺  Reset").click()
@@ -125,12 +128,13 @@ def stop_round(browser) -> dict:
                     press_play(page)
             time.sleep(1.0)
         errors = [e for _, _, errs in tabs for e in errs]
+        pictures = [probe.readout()["seq"] for _, probe, _ in tabs]
         waits = close_and_time_stops(server, tabs)
         rc = server.stop()
         text = server.log_text()
     bad = BAD_EXIT.findall(text)
-    return dict(exit_status=rc, bad_output=bad, page_errors=errors, stop_waits_s=waits,
-                clean=rc == 0 and not bad and not errors)
+    return dict(exit_status=rc, bad_output=bad, page_errors=errors, stop_waits_s=waits, pictures=pictures,
+                clean=rc == 0 and not bad and not errors, log_tail=text[-3000:])
 
 
 def section_soak(cfg):
@@ -140,11 +144,11 @@ def section_soak(cfg):
                              data={"skipped": "no chromium"})
     seconds = 20.0 if cfg.quick else SOAK_S
     baseline_at = 5.0 if cfg.quick else BASELINE_AT_S
-    rounds = 1 if cfg.quick else STOP_ROUNDS
+    rounds = 0 if cfg.quick else STOP_ROUNDS
     cfg.log(f"  soak: three tabs for {seconds:.0f} s")
     s = soak(seconds, baseline_at, log=cfg.log)
     stops = []
-    with launch_chromium() as browser:
+    with launch_chromium() if rounds else contextlib.nullcontext() as browser:
         for k in range(rounds):
             cfg.log(f"  soak: concurrent restarts and SIGTERM, round {k + 1}/{rounds}")
             stops.append(stop_round(browser))
@@ -165,11 +169,12 @@ def section_soak(cfg):
              f"<= {STOP_WITHIN_S:g} s: {'met' if ok_stop else 'not met'}"],
             ["SIGTERM after the soak: exit status, glibc or thread messages",
              f"{s['exit_status']}, {len(s['bad_output'])}", f"0, none: {'met' if ok_exit else 'not met'}"],
-            ["SIGTERM after concurrent restarts in three tabs: clean stops", f"{clean} of {rounds}",
-             f"{rounds} of {rounds}: {'met' if clean == rounds else 'not met'}"]]
+            ["SIGTERM after concurrent restarts in three tabs: clean stops",
+             f"{clean} of {rounds}" if rounds else "not run (--quick)",
+             f"{STOP_ROUNDS} of {STOP_ROUNDS}: {'met' if rounds and clean == rounds else 'not met'}"]]
     md = (f"`puffviz app` in a fresh process, three headless Chromium tabs of copper (4,000 particles, collisions "
           f"on, full speed). Memory: the server process's resident set, sampled every 10 s. Load average at the "
           f"end: {load_average()}.\n\n" + table(["quantity", "value", "target"], rows))
     summary = [["app soak: memory drift after the first 5 min; clean SIGTERM stops",
-                f"{100 * s['drift']:+.1f} %; {clean} of {rounds}"]]
+                f"{100 * s['drift']:+.1f} %; " + (f"{clean} of {rounds}" if rounds else "stops not run (--quick)")]]
     return SectionResult("soak", "Hours without a leak", md, data={"soak": s, "stops": stops}, summary=summary)
