@@ -24,7 +24,7 @@ The map
     cli/            ``puffviz``: one module per command
     data/           package data: the scenes, example sweeps, reference data and the calibration record
     files.py        atomic writes and writable folders; palette.py colours; units.py display units;
-                    progress.py the progress bar (tqdm)
+                    progress.py the progress bar (tqdm); lazy.py a package's names loaded on first use
 
 The run order of every front end: load a scene (``load_scene``), build its simulations (``Puffs``), observe them
 at the times the front end needs (``observe.observe``: advance every puff to t, then hand the snapshots to each
@@ -38,22 +38,11 @@ The names below are loaded on first use, so that a command imports only what it 
 compiling the engine's kernels before numba, Panel and VTK are imported).
 """
 
-import importlib
+from .lazy import lazy_names
 
 _HOMES = {"run_scene": ".analysis.run", "Puffs": ".observe", "render_movie": ".render.movie", "Scene": ".scenes",
           "SceneError": ".scenes", "list_scenes": ".scenes", "load_scene": ".scenes"}
 
 __all__ = ["Puffs", "Scene", "SceneError", "list_scenes", "load_scene", "render_movie", "run_scene"]
 
-
-def __getattr__(name):
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(home, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _HOMES)

@@ -37,7 +37,7 @@ import pytest
 from scipy.optimize import brentq
 
 # seconds the quick bench (tests/test_bench.py) may take, started at collection, before its tests give up on it: on
-# this project's 2-core machine it takes 6-8 minutes beside the rest of the suite
+# this project's 2-core machine it took about 6.5 minutes alone and up to 15 beside the rest of the suite
 QUICK_BENCH_LIMIT_S = 2400.0
 BROWSER_SECTIONS = ("app", "soak")     # the quick bench's sections that serve the app to Chromium
 

@@ -1,5 +1,5 @@
 """Dependencies point one way: apps -> front ends (cli, app, bench) -> features (scenes, observe, analysis, render,
-sweep) -> base (data, files, palette, progress, units) -> engine -> (numpy, numba).
+sweep) -> base (data, files, lazy, palette, progress, units) -> engine -> (numpy, numba).
 
 Reference: the rule itself, checked three ways: by what a fresh interpreter has loaded after importing the engine;
 by the import statements of every module (parsed with ast, so that an import inside a function, which the first
@@ -24,7 +24,8 @@ PACKAGES = ("engine", "puffviz", "apps")
 # the layers, lowest first; a module may import its own layer and the layers below
 LAYERS = [
     ("engine", ("engine",)),
-    ("base", ("puffviz.data", "puffviz.files", "puffviz.palette", "puffviz.progress", "puffviz.units")),
+    ("base", ("puffviz.data", "puffviz.files", "puffviz.lazy", "puffviz.palette", "puffviz.progress",
+              "puffviz.units")),
     ("features", ("puffviz.scenes", "puffviz.observe", "puffviz.analysis", "puffviz.render", "puffviz.sweep")),
     ("front ends", ("puffviz.app", "puffviz.bench", "puffviz.cli")),
     ("apps", ("apps",)),

@@ -2,8 +2,9 @@
 property of the approximation — the error against an independent solve_ivp reference (eq. 1 with f continuous) falls
 at first order as the refresh interval shrinks — rather than the code agreeing with itself.
 
-The quick bench takes six to eight minutes on two cores, beside the rest of the suite: most of it is the cold starts,
-which compile every kernel in fresh processes with empty numba caches, and the app's sections in Chromium.
+The quick bench takes about six and a half minutes alone on two cores, and up to fifteen beside the rest of the suite:
+most of it is the cold starts, which compile every kernel in fresh processes with empty numba caches, and the app's
+sections in Chromium.
 """
 
 import json

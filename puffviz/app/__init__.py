@@ -14,22 +14,11 @@ Panel, Bokeh and VTK, so that ``puffviz app`` starts compiling the engine's kern
 those imports.
 """
 
-import importlib
+from ..lazy import lazy_names
 
 _HOMES = {"PuffApp": ".puffapp", "live_apps": ".puffapp", "URL_PARAMETERS": ".serve", "page": ".serve",
           "prepare": ".serve", "serve": ".serve", "shutdown": ".serve"}
 
 __all__ = ["URL_PARAMETERS", "PuffApp", "live_apps", "page", "prepare", "serve", "shutdown"]
 
-
-def __getattr__(name):
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(home, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _HOMES)

@@ -20,6 +20,7 @@ its own thread as before: slower, never wrong.
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import subprocess
@@ -36,6 +37,7 @@ _STATE = {}                            # job -> dict(state, compiled, started, f
 _PROCS = {}
 _DONE = {job: threading.Event() for job in JOBS}
 _STOPPING = threading.Event()          # no further child is started
+_AT_EXIT = threading.Event()           # stop_children is registered with atexit
 _WAKE = weakref.WeakSet()              # events set whenever a job finishes (the waiting workers' wake-ups)
 
 
@@ -49,6 +51,9 @@ def start(jobs=JOBS, env: dict | None = None) -> None:
             _STATE[job] = dict(state="starting", compiled=[], started=time.monotonic(), finished=None, error=None)
             _DONE[job].clear()
     if new:
+        if not _AT_EXIT.is_set():
+            _AT_EXIT.set()
+            atexit.register(stop_children)      # the children end with this process, however it ends its work
         threading.Thread(target=_run_children, args=(new, dict(env or {})), name="puffviz-warmup",
                          daemon=True).start()
 

@@ -3,8 +3,6 @@ serves."""
 
 from __future__ import annotations
 
-import atexit
-
 from .common import port_int
 
 
@@ -24,14 +22,14 @@ def register(sub) -> None:
 def start_compiling() -> None:
     """Start compiling the engine's kernels in the background (puffviz.app.warmup, which imports the standard
     library only), so that the app's own imports (Panel, Bokeh, VTK: 3-5 s) and the command line's happen
-    meanwhile. The children end with this process, also where the command stops on bad arguments."""
+    meanwhile. The children end with this process, also where the command stops on bad arguments. A second call
+    starts nothing."""
     from ..app import warmup
     warmup.start()
-    atexit.register(warmup.stop_children)
 
 
 def cmd_app(args) -> int:
-    start_compiling()       # (done already when started as `puffviz app`; a second call starts nothing)
+    start_compiling()       # (main has, unless called otherwise)
     from ..app import serve
     origins = [f"localhost:{args.port}", f"127.0.0.1:{args.port}"]
     if args.address:
