@@ -132,6 +132,42 @@ def test_worker_says_when_each_frame_is_ready(make_app):
     assert any(f.running and f.time > 0 for f in taken)
 
 
+def test_waiting_for_the_compile_draws_the_release_once(make_app, monkeypatch):
+    """While the kernels compile (a fresh machine; here the compile is a stand-in that stays pending until the test
+    ends it), the page gets one picture of the released puff and then only new progress lines: the picture is not
+    drawn again for each (on a 2-core machine the redraws took time from the compile). Compared against the frames
+    the page takes: one with a picture, the rest without, each with the progress line of its time. Once the compile
+    is done the run is built and plays."""
+    from puffviz.app import warmup
+
+    state = {"pending": True, "n": 0}
+    monkeypatch.setattr(warmup, "pending", lambda jobs: list(jobs) if state["pending"] else [])
+
+    def describe(jobs):
+        state["n"] += 1
+        return f"First start only: {state['n']} kernels compiled so far"
+
+    monkeypatch.setattr(warmup, "describe", describe)
+    app = make_app(particles=300)
+    app.play()
+    frames = []
+    end = time.monotonic() + 60
+    while len(frames) < 6 and time.monotonic() < end:
+        f = app.refresh()
+        if f is not None:
+            frames.append(f)
+        time.sleep(0.02)
+    assert len(frames) >= 6, f"{len(frames)} frames in 60 s of waiting"
+    assert all(f.progress is not None and f.progress.startswith("First start only") for f in frames)
+    assert sum(f.jpeg is not None for f in frames) == 1 and frames[0].jpeg is not None, \
+        [f.jpeg is not None for f in frames]
+    assert len({f.progress for f in frames}) == len(frames), "a frame without a new progress line"
+    assert all(f.time == 0.0 and not f.running for f in frames)
+    state["pending"] = False
+    r = app.wait_for_frame(60, lambda f: f.progress is None and f.running and f.time > 0)
+    assert r.jpeg is not None
+
+
 def test_plots_equal_the_engine_statistics(make_app):
     """The plotted <X²>, <u_p²> (cm², cm²/s²) and R11 equal the engine's statistics at the same times: the plot data
     are the engine's numbers converted to plot units (so compared to 1e-12 relative), and R11 of a station appears

@@ -232,6 +232,7 @@ class PuffWorker:
         self._running = False
         self._steps = 0
         self._latest = None
+        self._made = None           # the last frame made (a progress line is published on its picture)
         self._failures = 0          # failures so far: a picture asked for before the latest one is dropped
         self._seq = 0
         self._run_id = 0
@@ -517,12 +518,19 @@ class PuffWorker:
                 release = _Release(scene)
             except Exception:  # noqa: BLE001 - the engine's own build reports what is wrong with the release
                 pass
+            drawn = False
             while warmup.pending(jobs) and not self._stop.is_set():
                 with self._lock:
                     if self._pending_run is not None:
                         return          # the settings changed while waiting: build those instead
                 if release is not None and not self.canvas.busy:
-                    self._draw([release] * len(labels), view_cfg, progress=warmup.describe(jobs))
+                    # the released puff is drawn once; then only the progress line changes, without a new picture
+                    # (drawing 12,800 spheres four times a second took a core from the compile on a 2-core machine)
+                    if not drawn:
+                        self._draw([release] * len(labels), view_cfg, progress=warmup.describe(jobs))
+                        drawn = True
+                    else:
+                        self._publish_progress(warmup.describe(jobs))
                 self._wake.wait(0.25)       # the progress line's period; a job that finishes wakes it at once
                 self._wake.clear()
             if self._stop.is_set():
@@ -608,11 +616,29 @@ class PuffWorker:
                           timing=dict(times, simulate_s=sim_s))
             with self._lock:
                 self._latest = frame
+                self._made = frame
             self._frame_ready()
 
         self.canvas.draw(gl.DrawJob(self._view_key_for(scene, labels), self._make_view(scene, labels), apply,
                                     snapshots, finish, reset_camera=reset, quality=JPEG_QUALITY))
         self._last_publish = time.perf_counter()
+
+    def _publish_progress(self, progress: str) -> None:
+        """A frame of the last picture with a new progress line (no drawing). Nothing before that picture is made,
+        or where the line is unchanged; a picture the page has not taken yet goes with it."""
+        with self._lock:
+            made = self._made
+            if made is None or made.run_id != self._run_id or made.progress == progress:
+                return
+            pending = self._latest
+            if pending is not None and pending.error is not None:
+                return      # an error's frame stands until the page has taken it
+            self._seq += 1
+            frame = dataclasses.replace(made, seq=self._seq, progress=progress, made_at=time.perf_counter(),
+                                        jpeg=pending.jpeg if pending is not None else None)
+            self._latest = frame
+            self._made = frame
+        self._frame_ready()
 
     def _rates(self, events_total, collisions_total, running):
         wall = time.perf_counter()
