@@ -191,7 +191,7 @@ def ball_need(F, cen, i, t, t0, t1, w0, w1, w2, ballistic):
     return math.sqrt(max(d2, max(e2, f2)))
 
 
-@kernel(nogil=True, _nrt=False)
+@kernel(_nrt=False)
 def paths_and_balls(c_lo, c_hi, F, P, t, span, w0, w1, w2, p, vel, lag, cen, reserve, extent, sums):
     """Steps 1-2 for the particles of chunks c_lo .. c_hi - 1 (NCHUNK fixed chunks): every trajectory at the block
     start t into p, vel (N, 3) and its curvature bound over span into lag; the ball in the frame moving with
@@ -459,7 +459,7 @@ def block_grid(F, P, g, cen, extent, sums, row_lo, sw_off, sw_cap, sw_i, sw_j, s
     return True, sw_i, sw_j
 
 
-@kernel(nogil=True, _nrt=False)
+@kernel(_nrt=False)
 def sweep_chunks(c_lo, c_hi, sp, sr, cell_start, cell_items, ncell, per, one, periods, row_lo, off, cap, out_i,
                  out_j, counts):
     """The pair sweep of row chunks c_lo .. c_hi - 1 (see block_grid), each into out_i/out_j[off[c]:off[c] + cap[c]];
@@ -577,7 +577,7 @@ def block_pairs(F, P, g, fg, sw_count, sw_cap, sw_off, row_lo, sw_i, sw_j, versi
     return pi, pj, nb_list, tc, its
 
 
-@kernel(nogil=True, _nrt=False)
+@kernel(_nrt=False)
 def predict_chunks(c_lo, c_hi, F, P, pi, pj, n_pairs, p, vel, lag, t0, t1, tc, its):
     """Step 4 for the candidate pairs of chunks c_lo .. c_hi - 1 (NCHUNK fixed chunks of the pair list): the first
     contact in [t0, t1) of each pair whose straight relative path comes within sigma plus the curvature bounds

@@ -13,7 +13,7 @@ from .stats import NCHUNK
 from .threads import run_chunks
 
 
-@kernel(nogil=True, _nrt=False)
+@kernel(_nrt=False)
 def carry_chunks(c_lo, c_hi, F, I, key, P, t, bad):
     """Own events strictly before ``t`` of the particles of chunks c_lo .. c_hi - 1; bad[c]: a particle whose
     turbulence became undefined, or -1."""

@@ -57,7 +57,7 @@ def sample_buffers(n, n_species, n_stations) -> SampleBuffers:
                          np.full(max(n_stations, 1), -1, np.int64), decay)
 
 
-@kernel(nogil=True, _nrt=False)
+@kernel(_nrt=False)
 def sample_chunks(c_lo, c_hi, F, I, key, P, uref, vbuf, mbuf, rbuf, bad, lag0, decay, n_lag, k0, nb_, dt,
                   own_events):
     """Chunks c_lo .. c_hi - 1 of the batch of samples k0 .. k0 + nb_ - 1 at t_k = k dt (see the module docstring):

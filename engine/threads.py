@@ -1,9 +1,9 @@
 """Work split over threads: fixed chunks of the particles, handed to a few threads in contiguous ranges.
 
-The kernels that run this way release the GIL (``nogil=True``) and write only their own chunks' rows and sums, so
-the result does not depend on the number of threads. Python threads are used instead of numba's parallel loops
-because a parallel loop over the engine's state compiles for several seconds, and the engine runs few, long
-parallel sections (one per batch of samples), where a thread hand-off (about 0.1 ms) costs nothing.
+The kernels that run this way release the GIL (as every kernel does, engine/jit.py) and write only their own
+chunks' rows and sums, so the result does not depend on the number of threads. Python threads are used instead of
+numba's parallel loops because a parallel loop over the engine's state compiles for several seconds, and the engine
+runs few, long parallel sections (one per batch of samples), where a thread hand-off (about 0.1 ms) costs nothing.
 
 The number of threads is numba's for the calling thread (``numba.set_num_threads``, ``NUMBA_NUM_THREADS``). Several
 simulations may advance at once on different threads (one per browser session in the app): the helper threads come
