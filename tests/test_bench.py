@@ -52,6 +52,16 @@ def test_summary_table_holds_the_sections_headline_numbers(report):
     assert f"| {speedup:.2f} |" in summary
 
 
+def test_two_runs_at_once_on_two_threads_give_the_run_alone(report):
+    """The collisions section's two runs advanced at once on two threads (one numba thread each): each finds the
+    collisions of the same scene run alone, since a run depends on its seed only, not on what other threads do
+    meanwhile; and the ratio of their wall time to the run alone's is reported. Its size is the bench's to judge
+    (about 1 on two free cores, 2 if the runs took turns): it is not a pass or fail here, on a busy machine."""
+    together = json.loads((report / "results.json").read_text())["sections"]["collisions"]["two_at_once"]
+    assert together["collisions"] and all(c[0] > 0 and c == [c[0]] * 3 for c in together["collisions"])
+    assert together["ratio"]["median"] > 0 and together["both"]["median"] > 0
+
+
 def test_collision_totals_section_counts_each_variant(report):
     """The totals section runs its four variants; each count is the engine's cumulative collision count, so the
     first 50 ms hold no more than the whole run, and another seed (other eddies) gives another total."""
