@@ -21,8 +21,6 @@ from .framework import SectionResult, fmt_t, stats, subprocess_run, table, timed
 
 TARGET_COLLISIONS_WARM_S = 1.5  # the speed target: warm copper run with collisions, 2-core machine
 TARGET_RATIO = 4.0              # ... and at most this many times the run without collisions
-
-
 TWO_AT_ONCE_T = 0.25            # s simulated by each run of the two-at-once measurement (full size)
 
 
@@ -84,7 +82,8 @@ def section_collisions(cfg) -> SectionResult:
         paper_counters = sim_p.counters
         cfg.log(f"  collisions: repeat {r + 1}/{repeats}: {adv:.2f} s with, {adv0:.2f} s without, {adv_p:.2f} s "
                 f"with the paper's drag refresh")
-    together = two_at_once(with_c, t_end if cfg.quick else min(t_end, TWO_AT_ONCE_T), repeats, log=cfg.log)
+    t_two = t_end if cfg.quick else min(t_end, TWO_AT_ONCE_T)
+    together = two_at_once(with_c, t_two, repeats, log=cfg.log)
     changes = {"particles": n, "collisions": True}
     if cfg.quick:
         cold = None
@@ -112,8 +111,7 @@ def section_collisions(cfg) -> SectionResult:
         ["cost of the accurate drag refresh: default / paper's refresh (paired)",
          fmt_t(stats(np.array(warm) / np.array(paper_warm)))],
     ]
-    rows.append([f"two runs at once on two threads / one alone, one numba thread each, to t = "
-                 f"{t_end if cfg.quick else min(t_end, TWO_AT_ONCE_T):g} s (paired)",
+    rows.append([f"two runs at once on two threads / one alone, one numba thread each, to t = {t_two:g} s (paired)",
                  f"{fmt_t(together['ratio'])}; one alone {fmt_t(together['alone'])} s, two at once "
                  f"{fmt_t(together['both'])} s (2 if the runs took turns, 1 on a core each)"])
     if cold is not None:
