@@ -22,6 +22,8 @@ The driver is chosen from Params, so a run loads and compiles only what its scen
                      the closed-form quadratic root where the pair's relative motion is straight, a safe bracketed
                      root search where drag curves it); one event queue (calendar.py) orders contacts and own
                      events; a particle whose path leaves its ball is searched again at once
+    flights.py       exact collisions where every path is straight between collisions in a periodic box (the
+                     hard-sphere gas): cells with face-crossing events, one event per particle
     stepped.py       the paper's stepped detection: fixed steps, straight lines, a neighbour rule (an option)
 
 The statistics (sampling.py, stats.py) are streaming sums over the particles at each sample time, taken inside the

@@ -46,7 +46,7 @@ from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CLOSED_FORM, P_CONT
 from .motion import move_to, path_weights, set_drag, weights_from_decay
 from .neighbours import (build_grid, cell_index, extended, minimum_image, new_grid, scan_far_into, scan_linked, sweep,
                          sweep_rows)
-from .sampling import finish_args, finish_batch, sample_args, sample_chunks, start_batch
+from .sampling import finish_batch, sample_chunks, start_batch, take_samples
 from .stats import NCHUNK
 from .threads import run_chunks
 
@@ -965,12 +965,7 @@ class Collider:
                 k_due = k
                 while k_due < k_stop and k_due * dt <= t + 1e-12 * abs(t):
                     k_due += 1
-                for kk in range(k, k_due):
-                    start_batch(obs.station_k, sbuf.lag0, kk)
-                    sample_chunks(0, NCHUNK, *sample_args(state, phys, obs, sbuf), kk, 1, dt, False)
-                    finish_batch(*finish_args(state, obs, sbuf), kk, 1, dt)
-                    obs.collisions[kk] = self.counters[C_COLLISIONS]
-                k = k_due
+                k = take_samples(state, phys, obs, sbuf, k, k_due, dt, self.counters[C_COLLISIONS])
             if not t < t_end:
                 return k, -1
             if self.block_in_progress:

@@ -84,15 +84,39 @@ def pair_state(F, i, j, t, ballistic, lateral_period, vertical_period):
 
 
 @kernel(_nrt=False)
-def _contact_tolerance(F, i, j):
-    """(sigma, sigma², f_tol): contact is declared within f_tol of f = |Dx|² - sigma² = 0, the tolerance of
-    GAP_TOLERANCE but never below the round-off of f for positions of this magnitude."""
-    sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
+def contact_tolerance(sigma, scale):
+    """f_tol: contact is declared within f_tol of f = |Dx|² - sigma² = 0, the tolerance of GAP_TOLERANCE but never
+    below the round-off of f for positions of magnitude ``scale`` (the sum of the pair's |x0| components)."""
     sigma2 = sigma * sigma
+    return max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
+
+
+@kernel(_nrt=False)
+def _contact_tolerance(F, i, j):
+    """(sigma, sigma², f_tol) of pair (i, j): see :func:`contact_tolerance`."""
+    sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
     scale = 0.0
     for c in range(3):
         scale += abs(F[i, X0 + c]) + abs(F[j, X0 + c])
-    return sigma, sigma2, max(2.0 * GAP_TOLERANCE * sigma2, 2.0 * sigma * 4.0 * 2.220446049250313e-16 * scale)
+    return sigma, sigma * sigma, contact_tolerance(sigma, scale)
+
+
+@kernel(_nrt=False)
+def straight_root(dx2, dxdv, dv2, sigma, scale):
+    """The first contact along a straight relative path Dx + Dv y (|Dx|² = dx2, Dx.Dv = dxdv, |Dv|² = dv2), as
+    the path parameter y: the smaller root of |Dx + Dv y|² = sigma² in the stable form
+    y* = (|Dx|² - sigma²) / (-Dx.Dv + sqrt((Dx.Dv)² - |Dv|² (|Dx|² - sigma²))); 0 for a pair touching (within
+    :func:`contact_tolerance`, ``scale`` as there) and approaching; inf for a pair that is not approaching or whose
+    line passes further than sigma."""
+    if not dxdv < 0.0:
+        return math.inf        # receding or at rest relative to each other: a straight path never closes in
+    f = dx2 - sigma * sigma
+    if f <= contact_tolerance(sigma, scale):
+        return 0.0             # touching and approaching: contact now
+    disc = dxdv * dxdv - dv2 * f
+    if disc < 0.0:
+        return math.inf        # the line passes further than sigma
+    return f / (math.sqrt(disc) - dxdv)
 
 
 @kernel(_nrt=False)
@@ -183,17 +207,18 @@ def straight_contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, ve
     Touching pairs follow contact_time's rules (a straight relative path that is not approaching never returns).
     Returns (time, 0) like contact_time.
     """
-    sigma, sigma2, f_tol = _contact_tolerance(F, i, j)
     dx2, dxdv, dv2, _, _, _, _, _, _ = pair_state(F, i, j, t_start, ballistic, lateral_period, vertical_period)
-    f = dx2 - sigma2
     if not dxdv < 0.0:
-        return math.inf, 0     # receding or at rest relative to each other: a straight path never closes in
-    if f <= f_tol:
-        return t_start, 0      # touching and approaching: contact now
-    disc = dxdv * dxdv - dv2 * f
-    if disc < 0.0:
-        return math.inf, 0     # the line passes further than sigma
-    y = f / (math.sqrt(disc) - dxdv)
+        return math.inf, 0     # not approaching (tested first: the pair's size is then not needed)
+    sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
+    scale = 0.0
+    for c in range(3):
+        scale += abs(F[i, X0 + c]) + abs(F[j, X0 + c])
+    y = straight_root(dx2, dxdv, dv2, sigma, scale)
+    if y == 0.0:
+        return t_start, 0
+    if y == math.inf:
+        return math.inf, 0
     if ballistic:
         h = y
     else:

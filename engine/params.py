@@ -15,6 +15,7 @@ DRAG_REFRESH = ("error-bound", "eddies-and-collisions")
 EDDY_STARTS = ("stationary", "synchronised")
 CONTACT_SOLVERS = ("auto", "root-search")
 COLLISION_DETECTION = ("exact", "stepped")
+COLLISION_SCHEMES = ("auto", "blocks", "free-flight")
 TURBULENCE_MODELS = ("decaying", "homogeneous")
 EDDY_MODELS = ("independent", "coherent")
 
@@ -100,6 +101,11 @@ class Params:
             refreshed every step by the rule collision_neighbours, contact times on straight lines with the
             velocities at the step start; contacts a step misses show as overlaps, counted in
             Simulation.counters["missed_overlaps"]; engine/stepped.py).
+        collision_scheme: how the exact detection finds its contacts; the same collisions either way, up to round-off.
+            "auto" (default): "free-flight" where it applies, "blocks" elsewhere. "free-flight" (engine/flights.py):
+            for straight flights between collisions (drag = "none", no turbulence, gravity = 0, a box periodic along
+            every axis, contact_solver = "auto"): neighbour lists with a shell, one event per particle. "blocks"
+            (engine/collisions.py): the general scheme, for any scene (kept selectable for checks).
         collision_step: s, the step of the stepped detection.
         collision_neighbours: the stepped detection's neighbour rule: "reach" (i and j are neighbours when closer than
             sigma + (|u_i - w| + |u_j - w|) dt, w the puff's mean velocity: every pair that can meet on straight lines
@@ -151,6 +157,7 @@ class Params:
     contact_duration: float = 1e-5
     contact_solver: str = "auto"
     collision_detection: str = "exact"
+    collision_scheme: str = "auto"
     collision_step: float = 1e-4
     collision_neighbours: str = "reach"
     collision_block: float = 4e-3
@@ -203,6 +210,7 @@ class Params:
         finite("drag_tolerance", 0.0, 0.5, lo_open=True)
         need(self.contact_solver in CONTACT_SOLVERS, "contact_solver", f"one of {CONTACT_SOLVERS}")
         need(self.collision_detection in COLLISION_DETECTION, "collision_detection", f"one of {COLLISION_DETECTION}")
+        need(self.collision_scheme in COLLISION_SCHEMES, "collision_scheme", f"one of {COLLISION_SCHEMES}")
         finite("collision_step", 0.0, lo_open=True)
         need(isinstance(self.collision_neighbours, str), "collision_neighbours",
              "'reach', 'k<N>' (the N nearest) or 'r<x>' (within x sigma)")
@@ -232,6 +240,10 @@ class Params:
                 need(self.eddy_start == "stationary", "eddy_start",
                      "'stationary' with eddy_model = 'coherent' and decaying turbulence (the generations' phase is "
                      "random; 'synchronised' is defined for homogeneous turbulence only)")
+        if self.collisions and self.collision_detection == "exact" and self.collision_scheme == "free-flight":
+            need(not self.free_flight_obstacles, "collision_scheme",
+                 f"'auto' or 'blocks' here: 'free-flight' needs straight flights in a periodic box, and this scene "
+                 f"has {self.free_flight_obstacles}")
         finite("restitution", 0.0, 1.0)
         finite("tangential_restitution", -1.0, 1.0)
         for field in ("lateral_period", "vertical_period", "drag_refresh_interval"):
@@ -255,6 +267,23 @@ class Params:
         need(list(self.stations) == sorted(self.stations), "stations", "in increasing order")
 
     # ------------------------------------------------------------------ derived
+    @property
+    def free_flight_obstacles(self) -> str:
+        """What keeps the free-flight scheme (engine/flights.py) from this scene ('' where it applies, as far as
+        the Params tell: the box must also hold 3 cells of the largest diameter plus the shell per axis)."""
+        reasons = []
+        if self.drag != "none":
+            reasons.append(f"drag = {self.drag!r} (needs 'none')")
+        if self.turbulence:
+            reasons.append("turbulence = True")
+        if self.gravity != 0.0:
+            reasons.append(f"gravity = {self.gravity!r} (needs 0)")
+        if self.lateral_period is None or self.vertical_period is None:
+            reasons.append("an unbounded domain (needs lateral_period and vertical_period)")
+        if self.contact_solver != "auto":
+            reasons.append(f"contact_solver = {self.contact_solver!r} (needs 'auto')")
+        return "; ".join(reasons)
+
     @property
     def dynamic_viscosity(self) -> float:
         """mu = rho nu, Pa s."""

@@ -255,6 +255,17 @@ def finish_args(state, obs, buf):
             buf.rbuf, buf.bad, buf.lag0)
 
 
+def take_samples(state, P, obs, buf, k, k_due, dt, collisions):
+    """The samples k .. k_due - 1 of a run with collisions, one by one on this thread (the event loop has processed
+    every event before them, own events included); ``collisions`` is the count so far. Returns k_due."""
+    for kk in range(k, k_due):
+        start_batch(obs.station_k, buf.lag0, kk)
+        sample_chunks(0, NCHUNK, *sample_args(state, P, obs, buf), kk, 1, dt, False)
+        finish_batch(*finish_args(state, obs, buf), kk, 1, dt)
+        obs.collisions[kk] = collisions
+    return k_due
+
+
 @kernel()
 def evaluate_all(F, P, t):
     """Positions and velocities (N, 3) of every particle at time ``t`` (for snapshots)."""

@@ -103,8 +103,7 @@ class Simulation:
         # before anything compiles: the event loop of a first start compiled in a child process meanwhile, and a run
         # that would compile other signatures waits for such a child (engine/ahead.py)
         if params.collisions and params.collision_detection != "stepped":
-            from .collisions import Collider
-            self._collider = Collider(self)
+            self._collider = _exact_collider(self, params, state.F[:, DIAMETER])
             self._collider.begin(state, self._phys, self._obs, self._buffers, params.sample_interval)
         else:
             begin_run()
@@ -298,6 +297,17 @@ def _array(name, value, shape):
         raise ValueError(f"{name}: contains NaN or infinite values (first at flat index "
                          f"{int(np.argmax(~np.isfinite(a.ravel())))})")
     return a
+
+
+def _exact_collider(sim, params, diameters):
+    """The driver of the exact collisions: free flights (engine/flights.py) where Params.collision_scheme allows it
+    and the scene has only straight flights in a periodic box, blocks otherwise. (A periodic box is at least 4
+    diameters wide, _check_periods, so it holds the free-flight driver's 3 cells a side.)"""
+    if params.collision_scheme != "blocks" and not params.free_flight_obstacles:
+        from .flights import FlightCollider, cell_grid
+        return FlightCollider(sim, cell_grid(params, diameters))
+    from .collisions import Collider
+    return Collider(sim)
 
 
 def _check_overlaps(params, positions, diameters):

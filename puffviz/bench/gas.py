@@ -3,7 +3,9 @@
 The scene ``hard-sphere-gas`` with 4,000 smooth elastic spheres (``tangential_restitution = -1``: no spin, as in
 the peer) at volume fractions 0.05 and 0.10, no drag, no gravity, no turbulence: straight flights between
 collisions, the textbook event-driven molecular dynamics problem. The engine's rate is collisions per second of wall
-time, after a first stretch that compiles and relaxes the start lattice.
+time, after a first stretch that compiles and relaxes the start lattice. The engine runs the gas on its free-flight
+scheme (engine/flights.py, chosen by Params.collision_scheme = "auto"); in each repeat the general block scheme
+("blocks") runs the first BLOCKS_SHARE of the same simulated time beside it, as the baseline.
 
 The peer is Smallenburg's EDMD (https://github.com/FSmallenburg/EDMD, its ``Cell`` version: cell crossings as
 events, an event calendar of linear lists and a small sorted tree; one thread). With ``--peer-edmd DIR`` (``DIR``:
@@ -35,6 +37,7 @@ N_GAS = 4000                     # 4 k^3 (an FCC lattice for the peer); --quick:
 FRACTIONS = (0.05, 0.10)
 PEER_TIME = 1000.0               # the peer's run length, in units of sigma / (kT/m)^(1/2)
 TARGET_RATIO = 1.2               # the engine's rate against the peer's
+BLOCKS_SHARE = 0.2               # the share of the run that the block scheme (the baseline) runs
 PEER_SOURCES = ("mdCell.c", "mdCell.h", "mt19937ar.c")
 PEER_FLAGS = ("-Ofast", "-funroll-loops", "-march=native")   # those of the peer's own Makefile
 
@@ -132,20 +135,28 @@ def section_gas(cfg) -> SectionResult:
             units = 20.0 if cfg.quick else PEER_TIME       # the same simulated time for both
             duration, warm_up = units * unit, 20 * unit
             exe = build_peer(peer_dir, work / f"phi{phi:g}", n, phi, units) if peer_dir else None
-            eng, peer = [], []
+            eng, blocks, peer = [], [], []
             for r in range(repeats):
                 e = engine_rate(scene, warm_up, duration)
                 eng.append(e)
                 cfg.log(f"  gas: phi {phi:g}, repeat {r + 1}/{repeats}: engine {e['collisions']:,} collisions in "
-                        f"{e['wall_s']:.2f} s ({e['rate'] / 1e6:.3f} M/s)")
+                        f"{e['wall_s']:.2f} s ({e['rate'] / 1e6:.3f} M/s, "
+                        f"{e['counters']['cell_crossings'] / max(e['collisions'], 1):.1f} cell crossings a collision)")
+                b = engine_rate(scene.with_changes(collision_scheme="blocks"), warm_up, duration * BLOCKS_SHARE)
+                blocks.append(b)
+                cfg.log(f"  gas: phi {phi:g}, repeat {r + 1}/{repeats}: engine with the block scheme "
+                        f"{b['collisions']:,} collisions in {b['wall_s']:.2f} s ({b['rate'] / 1e6:.3f} M/s)")
                 if exe is not None:
                     p = run_peer(exe)
                     peer.append(p)
                     cfg.log(f"  gas: phi {phi:g}, repeat {r + 1}/{repeats}: peer {p['collisions']:,} collisions in "
                             f"{p['wall_s']:.2f} s ({p['rate'] / 1e6:.3f} M/s)")
             er = stats([e["rate"] for e in eng])
-            entry = {"engine_rate": er, "engine_runs": eng, "simulated_s": duration}
-            row = [f"{phi:g}", f"{eng[0]['collisions']:,}", fmt_t(er, 1e6)]
+            br = stats([b["rate"] for b in blocks])
+            gain = stats(np.array([e["rate"] for e in eng]) / np.array([b["rate"] for b in blocks]))
+            entry = {"engine_rate": er, "engine_runs": eng, "simulated_s": duration, "blocks_rate": br,
+                     "blocks_runs": blocks, "free_flight_over_blocks": gain}
+            row = [f"{phi:g}", f"{eng[0]['collisions']:,}", fmt_t(er, 1e6), fmt_t(br, 1e6), fmt_t(gain)]
             if peer:
                 pr = stats([p["rate"] for p in peer])
                 ratio = stats(np.array([e["rate"] for e in eng]) / np.array([p["rate"] for p in peer]))
@@ -156,12 +167,16 @@ def section_gas(cfg) -> SectionResult:
             data["fractions"][f"{phi:g}"] = entry
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    header = ["volume fraction", "engine collisions", "engine M collisions/s"]
+    header = ["volume fraction", "engine collisions", "engine M collisions/s", "block scheme M collisions/s",
+              "free flights / blocks"]
     if peer_dir:
         header += ["peer collisions", "peer M collisions/s", f"ratio engine/peer (target ≥ {TARGET_RATIO})"]
     import numba
     md = [f"{n:,} smooth elastic spheres in a periodic cube, straight flights, {numba.get_num_threads()} numba "
-          f"thread(s) for the engine (the peer has one). Median (min..max) of {repeats} interleaved repeat(s). "
+          f"thread(s) for the engine (the peer has one). The engine runs the gas on its free-flight scheme "
+          f"(`collision_scheme = \"auto\"`: cells with crossing events); the general block scheme "
+          f"(`collision_scheme = \"blocks\"`) runs the first {BLOCKS_SHARE:.0%} of the same time in each repeat, "
+          f"as the baseline. Median (min..max) of {repeats} interleaved repeat(s). "
           f"Load average before: {load_before}, after: {load_average()}.", "", table(header, rows)]
     if peer_dir is None:
         md.append("\nNo peer run: pass `--peer-edmd DIR` (the `Cell` folder of a checkout of "

@@ -286,3 +286,16 @@ def test_log_does_not_depend_on_collision_block(block):
     assert_same_log(other, default, f"block {block:g}", "block 5e-4", min_compared=100)
     bf, _ = reference(name)
     assert_same_log(other, bf.log_array(), f"block {block:g}", "brute force")
+
+
+@pytest.mark.parametrize("scheme", ["free-flight", "blocks"])
+def test_both_schemes_match_brute_force_in_the_gas(scheme):
+    """The ballistic gas has only straight flights in a periodic box, so Params.collision_scheme = "auto" runs it on
+    the free-flight driver (engine/flights.py); the general block driver runs it too when asked. Each against the
+    same brute-force reference, to 1e-9 relative."""
+    name = "ballistic-gas"
+    params, x, v, d, rho, t_end = CASES[name]()
+    sim = Simulation.from_arrays(params.replace(collision_scheme=scheme), x, v, d, rho).advance(t_end)
+    assert type(sim._collider).__name__ == {"free-flight": "FlightCollider", "blocks": "Collider"}[scheme]
+    bf, _ = reference(name)
+    assert_same_log(sim.collision_log(), bf.log_array(), scheme, "brute force", min_compared=100)

@@ -1,0 +1,126 @@
+"""The free-flight driver (engine/flights.py: cells with crossing events, one event per particle) against the general
+block driver (engine/collisions.py, Params.collision_scheme = "blocks") on the same gases, and its choice from Params.
+
+Reference: the block driver, itself checked against the brute-force reference (test_collision_reference.py, which
+also runs the free-flight driver there). The two share the contact formula and the impulse but find their pairs in
+unrelated ways (balls over time blocks against cells with crossings) and predict each pair at other times, so their
+contact times differ at round-off: 1e-12 relative leaves room for that round-off amplified over a few collisions per
+particle (the horizons here), and is far below any physical difference (a missed or extra collision, or another
+pair, changes the log completely).
+"""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine import Params, Simulation
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_trajectory_models import assert_same_log, random_spheres  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("single_numba_thread")
+
+RTOL = 1e-12
+
+
+def gas(n, phi, seed, d=1e-4, sizes=None, **changes):
+    """n spheres at volume fraction phi in a periodic cube, Maxwellian 0.1 m/s per component, no fluid, no gravity;
+    ``sizes``: a second diameter for every other sphere."""
+    rng = np.random.default_rng(seed)
+    diam = np.full(n, d)
+    if sizes is not None:
+        diam[1::2] = sizes
+    box = (np.sum(math.pi / 6 * diam ** 3) / phi) ** (1 / 3)
+    x = random_spheres(rng, n, box, float(diam.max()))
+    v = rng.normal(0, 0.1, (n, 3))
+    params = dict(drag="none", turbulence=False, gravity=0.0, lateral_period=box, vertical_period=box,
+                  collisions=True, record_collisions=True, stations=(), lag_window=0.0, sample_interval=1e-3)
+    params.update(changes)
+    return params, x, v, diam, np.full(n, 2500.0)
+
+
+# (gas arguments, horizon): each particle collides one to four times (the largest time difference found, 2e-13, is
+# at the end of the dense case; over longer horizons a grazing collision now and then amplifies the round-off past
+# 1e-12 while the pairs stay the same)
+CASES = {
+    "dilute": (dict(n=400, phi=0.05, seed=11), 1.6e-3),
+    "dense": (dict(n=120, phi=0.3, seed=12), 8e-4),
+    "four-cells-a-side": (dict(n=40, phi=0.2, seed=13), 1.8e-3),
+    "two-sizes": (dict(n=200, phi=0.15, seed=14, sizes=6e-5), 1.2e-3),
+    "rough-inelastic": (dict(n=200, phi=0.15, seed=15, restitution=0.7, tangential_restitution=0.4), 2e-3),
+}
+
+
+def run(case, scheme, steps=1):
+    args, t_end = CASES[case]
+    params, x, v, d, rho = gas(**args)
+    sim = Simulation.from_arrays(Params(collision_scheme=scheme, **params), x, v, d, rho, seed=3)
+    for k in range(1, steps + 1):
+        sim.advance(t_end * (k / steps) ** 1.5)
+    return sim
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_free_flights_equal_the_blocks(case):
+    """The same collisions, in the same order, at the same times (1e-12 relative), and the same final state."""
+    ff = run(case, "free-flight")
+    bl = run(case, "blocks")
+    assert type(ff._collider).__name__ == "FlightCollider" and type(bl._collider).__name__ == "Collider"
+    a, b = ff.collision_log(), bl.collision_log()
+    assert len(b) > 140, f"{case}: too few collisions ({len(b)}) to compare"
+    err = assert_same_log(a, b, RTOL, case)
+    sa, sb = ff.snapshot(), bl.snapshot()
+    d = float(sa.diameter.min())
+    assert np.max(np.abs(sa.position - sb.position)) <= 1e-9 * d
+    assert np.array_equal(sa.collision_count, sb.collision_count)
+    c = ff.counters
+    print(f"{case}: {len(a)} collisions, times within {err:.1e}; free flights: {c['cell_crossings']} crossings, "
+          f"{c['predictions']} predictions, {c['lapsed_events']} lapsed; blocks: {bl.counters['predictions']} "
+          f"predictions in {bl.counters['blocks']} blocks")
+    assert c["cell_crossings"] > 0 and c["blocks"] == 0
+
+
+def test_the_same_run_however_it_is_advanced():
+    """Seventeen uneven calls of advance give the run of one call, bit for bit (the driver stops at the samples and
+    at each call's end without changing its events)."""
+    one = run("dilute", "auto")
+    many = run("dilute", "auto", steps=17)
+    assert np.array_equal(one.collision_log(), many.collision_log())
+    assert np.array_equal(one.snapshot().position, many.snapshot().position)
+    assert np.array_equal(one.statistics().collisions, many.statistics().collisions)
+
+
+def test_energy_and_momentum_are_conserved():
+    """Elastic smooth spheres: kinetic energy and momentum after some 20 collisions per particle, to round-off."""
+    params, x, v, d, rho = gas(300, 0.1, 21, tangential_restitution=-1.0)
+    sim = Simulation.from_arrays(Params(**params), x, v, d, rho, seed=1).advance(2e-2)
+    assert type(sim._collider).__name__ == "FlightCollider"
+    assert sim.counters["collisions"] > 20 * 300 / 2
+    u = sim.snapshot().velocity
+    assert abs(np.sum(u ** 2) / np.sum(v ** 2) - 1.0) < 1e-12
+    assert np.max(np.abs(u.sum(axis=0) - v.sum(axis=0))) < 1e-12 * np.sum(np.abs(v))
+
+
+def test_the_scheme_is_chosen_from_the_params():
+    """auto: free flights for a ballistic gas in a periodic box, blocks wherever a path can curve or the domain is
+    open; 'free-flight' asked where it cannot run is an error naming why."""
+    params, x, v, d, rho = gas(120, 0.3, 12)
+
+    def driver(**changes):
+        p = Params(**dict(params, **changes))
+        return type(Simulation.from_arrays(p, x, v, d, rho)._collider).__name__
+
+    assert driver() == "FlightCollider"
+    assert driver(collision_scheme="blocks") == "Collider"
+    assert driver(gravity=9.81) == "Collider"
+    assert driver(contact_solver="root-search") == "Collider"
+    assert driver(lateral_period=None) == "Collider"
+    with pytest.raises(ValueError, match="gravity = 9.81"):
+        Params(**dict(params, gravity=9.81, collision_scheme="free-flight"))
+    with pytest.raises(ValueError, match="drag = 'stokes'"):
+        Params(**dict(params, drag="stokes", collision_scheme="free-flight"))
+    with pytest.raises(ValueError, match="collision_scheme"):
+        Params(**dict(params, collision_scheme="cells"))
