@@ -240,10 +240,6 @@ class Params:
                 need(self.eddy_start == "stationary", "eddy_start",
                      "'stationary' with eddy_model = 'coherent' and decaying turbulence (the generations' phase is "
                      "random; 'synchronised' is defined for homogeneous turbulence only)")
-        if self.collisions and self.collision_detection == "exact" and self.collision_scheme == "free-flight":
-            need(not self.free_flight_obstacles, "collision_scheme",
-                 f"'auto' or 'blocks' here: 'free-flight' needs straight flights in a periodic box, and this scene "
-                 f"has {self.free_flight_obstacles}")
         finite("restitution", 0.0, 1.0)
         finite("tangential_restitution", -1.0, 1.0)
         for field in ("lateral_period", "vertical_period", "drag_refresh_interval"):

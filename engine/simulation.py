@@ -303,7 +303,12 @@ def _exact_collider(sim, params, diameters):
     """The driver of the exact collisions: free flights (engine/flights.py) where Params.collision_scheme allows it
     and the scene has only straight flights in a periodic box, blocks otherwise. (A periodic box is at least 4
     diameters wide, _check_periods, so it holds the free-flight driver's 3 cells a side.)"""
-    if params.collision_scheme != "blocks" and not params.free_flight_obstacles:
+    obstacles = params.free_flight_obstacles
+    if params.collision_scheme == "free-flight" and obstacles:
+        # checked here, not in Params: a scene may set its periodic box only when it builds the run
+        raise ValueError(f"Params.collision_scheme = 'free-flight' needs straight flights in a periodic box, and this "
+                         f"run has {obstacles}; use 'auto' (free flights where they apply) or 'blocks'")
+    if params.collision_scheme != "blocks" and not obstacles:
         from .flights import FlightCollider, cell_grid
         return FlightCollider(sim, cell_grid(params, diameters))
     from .collisions import Collider

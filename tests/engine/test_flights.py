@@ -119,8 +119,8 @@ def test_the_scheme_is_chosen_from_the_params():
     assert driver(contact_solver="root-search") == "Collider"
     assert driver(lateral_period=None) == "Collider"
     with pytest.raises(ValueError, match="gravity = 9.81"):
-        Params(**dict(params, gravity=9.81, collision_scheme="free-flight"))
+        driver(gravity=9.81, collision_scheme="free-flight")
     with pytest.raises(ValueError, match="drag = 'stokes'"):
-        Params(**dict(params, drag="stokes", collision_scheme="free-flight"))
+        driver(drag="stokes", collision_scheme="free-flight")
     with pytest.raises(ValueError, match="collision_scheme"):
         Params(**dict(params, collision_scheme="cells"))
