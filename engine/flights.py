@@ -14,7 +14,7 @@ and changes by one at each crossing, so membership follows the events, never a r
 One slot per particle: its first contact (time, partner, the partner's trajectory version) among the particles it
 was predicted against, and its next face crossing. The event queue is a tournament tree over the particles, keyed by
 the earlier of the two: the root is the next event, and a particle's new time walks up from its leaf (a binary
-heap took 1.7 times as long per update, measured on this queue's pattern of updates).
+heap took 1.6 times as long per update, timed on this queue's pattern of updates).
 - A collision changes both paths: each is predicted afresh against the 27 cells around it (one pass over the union of
   the two blocks of cells).
 - A crossing changes no path: the particle is predicted against the 9 cells that just became adjacent only, and
