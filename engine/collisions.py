@@ -38,6 +38,7 @@ import numpy as np
 
 from . import ahead
 from .calendar import heap_grow, heap_pop, heap_push
+from .collision_log import log_array, new_log, record_collision
 from .contact import MAX_ITERATIONS, predict_contact, resolve, separate_pressed
 from .events import next_refresh, own_event
 from .jit import kernel
@@ -276,15 +277,6 @@ def mean_velocity(F, P, t):
 @kernel()
 def _grow_pairs(pi, pj, n):
     return extended(pi, n, 2 * n + 1024), extended(pj, n, 2 * n + 1024)
-
-
-@kernel()
-def _grow_log(log_t, log_i, log_j, n):
-    size = 2 * n + 1024
-    lt = np.empty(size)
-    for q in range(n):
-        lt[q] = log_t[q]
-    return lt, extended(log_i, n, size), extended(log_j, n, size)
 
 
 @kernel()
@@ -742,12 +734,7 @@ def run_block(F, I, key, P, times, moments, station_y, station_k, uref, r11, col
                 F[q, T_REFRESH] = next_refresh(F, q, t, P)
                 I[q, STAMP] += 1
             if P[P_RECORD] != 0.0:
-                if n_log == log_t.shape[0]:
-                    log_t, log_i, log_j = _grow_log(log_t, log_i, log_j, n_log)
-                log_t[n_log] = t
-                log_i[n_log] = min(a, b)
-                log_j[n_log] = max(a, b)
-                n_log += 1
+                log_t, log_i, log_j, n_log = record_collision(log_t, log_i, log_j, n_log, t, a, b)
             touched[0] = a
             touched[1] = b
             n_touched = 2
@@ -907,10 +894,7 @@ class Collider:
         self.control = np.array([min(5e-4, sim.params.collision_block)])   # s, the next block's length
         self.frame = None     # the velocity of the frame the next block's balls move with (m/s, 3 floats)
         self.counters = np.zeros(N_COUNTERS, np.int64)
-        self.log_t = np.zeros(1024)
-        self.log_i = np.zeros(1024, np.int64)
-        self.log_j = np.zeros(1024, np.int64)
-        self.n_log = 0
+        self.log_t, self.log_i, self.log_j, self.n_log = new_log()
         self.ahead = None       # the event loop compiling in a child process (begin)
 
     def begin(self, state, phys, obs, sbuf, dt):
@@ -961,11 +945,7 @@ class Collider:
                 if t >= self.block.scal[1]:
                     self.block_in_progress = False
                     t = float(self.block.scal[1])
-            if k < k_stop and k * dt <= t + 1e-12 * abs(t):
-                k_due = k
-                while k_due < k_stop and k_due * dt <= t + 1e-12 * abs(t):
-                    k_due += 1
-                k = take_samples(state, phys, obs, sbuf, k, k_due, dt, self.counters[C_COLLISIONS])
+            k = take_samples(state, phys, obs, sbuf, k, k_stop, t, dt, self.counters[C_COLLISIONS])
             if not t < t_end:
                 return k, -1
             if self.block_in_progress:
@@ -1029,11 +1009,7 @@ class Collider:
         return True
 
     def log(self):
-        out = np.zeros(self.n_log, dtype=[("time", "f8"), ("i", "i8"), ("j", "i8")])
-        out["time"] = self.log_t[:self.n_log]
-        out["i"] = self.log_i[:self.n_log]
-        out["j"] = self.log_j[:self.n_log]
-        return out
+        return log_array(self.log_t, self.log_i, self.log_j, self.n_log)
 
     def counter_dict(self):
         return {name: int(v) for name, v in zip(COUNTER_NAMES, self.counters)}

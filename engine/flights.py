@@ -34,6 +34,7 @@ import math
 import numpy as np
 
 from . import ahead
+from .collision_log import log_array, new_log, record_collision
 from .collisions import C_COLLISIONS, C_PREDICTIONS, C_SKIPPED, C_STALE, COUNTER_NAMES, N_COUNTERS
 from .contact import resolve, straight_root
 from .jit import kernel
@@ -394,12 +395,7 @@ def run_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, counters, log_t,
         I[i, STAMP] += 1
         I[j, STAMP] += 1
         if record:
-            if n_log == log_t.shape[0]:
-                log_t, log_i, log_j = _longer_log(log_t, log_i, log_j, n_log)
-            log_t[n_log] = t
-            log_i[n_log] = min(i, j)
-            log_j[n_log] = max(i, j)
-            n_log += 1
+            log_t, log_i, log_j, n_log = record_collision(log_t, log_i, log_j, n_log, t, i, j)
         ti, pi, tj, pj = predict_pair(G, L, P, nc, tab, head, i, j, t, counters)
         set_contact(S, L, I, i, ti, pi)
         set_contact(S, L, I, j, tj, pj)
@@ -407,19 +403,6 @@ def run_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, counters, log_t,
             set_crossing(G, S, L, width, q, t)
             requeue(S, tk, tw, q)
     return log_t, log_i, log_j, n_log
-
-
-@kernel()
-def _longer_log(log_t, log_i, log_j, n):
-    """The collision log with twice the room."""
-    t2 = np.empty(2 * log_t.shape[0])
-    i2 = np.empty(2 * log_t.shape[0], np.int64)
-    j2 = np.empty(2 * log_t.shape[0], np.int64)
-    for q in range(n):
-        t2[q] = log_t[q]
-        i2[q] = log_i[q]
-        j2[q] = log_j[q]
-    return t2, i2, j2
 
 
 # ------------------------------------------------------------------ the Python side
@@ -440,10 +423,7 @@ class FlightCollider:
         self.head = np.full(int(np.prod(self.nc)), -1, np.int32)
         self.tk, self.tw = new_queue(n)
         self.counters = np.zeros(len(FLIGHT_COUNTER_NAMES), np.int64)
-        self.log_t = np.zeros(1024)
-        self.log_i = np.zeros(1024, np.int64)
-        self.log_j = np.zeros(1024, np.int64)
-        self.n_log = 0
+        self.log_t, self.log_i, self.log_j, self.n_log = new_log()
         self.started = False
         self.ahead = None
 
@@ -469,10 +449,7 @@ class FlightCollider:
             start_flights(state.F, *self._tables(), state.I, phys, *self._grid_and_queue(), t, self.counters)
             self.started = True
         while True:
-            k_due = k
-            while k_due < k_stop and k_due * dt <= t + 1e-12 * abs(t):
-                k_due += 1
-            k = take_samples(state, phys, obs, sbuf, k, k_due, dt, self.counters[C_COLLISIONS])
+            k = take_samples(state, phys, obs, sbuf, k, k_stop, t, dt, self.counters[C_COLLISIONS])
             if not t < t_end:
                 return k, -1
             t_stop = min(t_end, k * dt) if k < k_stop else t_end
@@ -483,11 +460,7 @@ class FlightCollider:
             t = t_stop
 
     def log(self):
-        out = np.zeros(self.n_log, dtype=[("time", "f8"), ("i", "i8"), ("j", "i8")])
-        out["time"] = self.log_t[:self.n_log]
-        out["i"] = self.log_i[:self.n_log]
-        out["j"] = self.log_j[:self.n_log]
-        return out
+        return log_array(self.log_t, self.log_i, self.log_j, self.n_log)
 
     def counter_dict(self):
         return {name: int(v) for name, v in zip(FLIGHT_COUNTER_NAMES, self.counters)}

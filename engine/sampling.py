@@ -255,9 +255,13 @@ def finish_args(state, obs, buf):
             buf.rbuf, buf.bad, buf.lag0)
 
 
-def take_samples(state, P, obs, buf, k, k_due, dt, collisions):
-    """The samples k .. k_due - 1 of a run with collisions, one by one on this thread (the event loop has processed
-    every event before them, own events included); ``collisions`` is the count so far. Returns k_due."""
+def take_samples(state, P, obs, buf, k, k_stop, t, dt, collisions):
+    """The samples k, k + 1, .. (below k_stop) due by time t of a run with collisions (t_k = k dt <= t, or above it by
+    round-off only), one by one on this thread: the event loop has processed every event before t, own events
+    included. ``collisions``: the count so far. Returns the next sample's index."""
+    k_due = k
+    while k_due < k_stop and k_due * dt <= t + 1e-12 * abs(t):
+        k_due += 1
     for kk in range(k, k_due):
         start_batch(obs.station_k, buf.lag0, kk)
         sample_chunks(0, NCHUNK, *sample_args(state, P, obs, buf), kk, 1, dt, False)

@@ -34,13 +34,14 @@ from typing import NamedTuple
 import numpy as np
 
 from .calendar import heap_grow, heap_pop, heap_push
+from .collision_log import log_array, new_log, record_collision
 from .contact import resolve, separate_pressed
 from .events import next_refresh, own_event
 from .jit import kernel
 from .layout import (A, COLLISIONS, DIAMETER, P_BALLISTIC, P_CONTACT_DURATION, P_DRAG_MODE, P_NU, P_PERIODS,
                      P_RECORD, STAMP, T0, T_EDDY, T_REFRESH, TAU, V0, X0)
 from .motion import move_to, path_weights, set_drag
-from .neighbours import extended, k_nearest, minimum_image, new_grid_nb, pairs_in_grid
+from .neighbours import k_nearest, minimum_image, new_grid_nb, pairs_in_grid
 from .params import parse_neighbour_rule
 from .sampling import finish_batch, sample_chunks, start_batch
 from .stats import NCHUNK
@@ -316,18 +317,7 @@ def run_step(F, I, key, P, obs, sbuf, sq, xb, ub, tb, cstamp, counters, log_t, l
                 ub[q, c] = F[q, V0 + c]
             tb[q] = t
         if P[P_RECORD] != 0.0:
-            if n_log == log_t.shape[0]:
-                size = 2 * n_log + 1024
-                lt = np.empty(size)
-                for r in range(n_log):
-                    lt[r] = log_t[r]
-                log_t = lt
-                log_i = extended(log_i, n_log, size)
-                log_j = extended(log_j, n_log, size)
-            log_t[n_log] = t
-            log_i[n_log] = min(a, b)
-            log_j[n_log] = max(a, b)
-            n_log += 1
+            log_t, log_i, log_j, n_log = record_collision(log_t, log_i, log_j, n_log, t, a, b)
         # the two particles against their neighbours for the rest of the step, and their own next events
         for q in (a, b):
             other = b if q == a else a
@@ -372,10 +362,7 @@ class SteppedCollider:
         self.n_steps = 0
         self.deepest_overlap = 0.0
         self.counters = np.zeros(N_STEP_COUNTERS, np.int64)
-        self.log_t = np.zeros(1024)
-        self.log_i = np.zeros(1024, np.int64)
-        self.log_j = np.zeros(1024, np.int64)
-        self.n_log = 0
+        self.log_t, self.log_i, self.log_j, self.n_log = new_log()
 
     def run(self, state, phys, obs, sbuf, k, k_stop, t, t_end, dt):
         """Advance from t to t_end, taking samples k < k_stop at k dt; steps at n * collision_step. Returns (next
@@ -418,11 +405,7 @@ class SteppedCollider:
             self.in_step = True
 
     def log(self):
-        out = np.zeros(self.n_log, dtype=[("time", "f8"), ("i", "i8"), ("j", "i8")])
-        out["time"] = self.log_t[:self.n_log]
-        out["i"] = self.log_i[:self.n_log]
-        out["j"] = self.log_j[:self.n_log]
-        return out
+        return log_array(self.log_t, self.log_i, self.log_j, self.n_log)
 
     def counter_dict(self):
         out = {name: int(v) for name, v in zip(STEP_COUNTER_NAMES, self.counters)}
