@@ -24,7 +24,11 @@ heap took 1.6 times as long per update, timed on this queue's pattern of updates
 Why no contact is missed: for every pair in adjacent cells the earlier of its two slots is no later than its next
 contact. A pair is predicted when its path changes or when the two become adjacent, a slot's contact is replaced
 only by an earlier one or when it comes due (a fresh prediction then), and a pair in cells further apart cannot
-touch before one of the two crosses a face.
+touch before one of the two crosses a face. A pair is predicted on the periodic image nearest at that moment, and
+that is the image through which it can touch while its cells stay adjacent only if the box holds at least 4 cells
+a side (then adjacent cells are less than half a period apart); a pair that changes image passes through cells
+that are not adjacent, and is predicted again when they become so. With 3 cells a side every cell is adjacent to
+every other and a pair could change image unseen, so such boxes run on the block driver (MIN_CELLS).
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ S_CONTACT, S_CROSSING, S_STAMP, S_CELL = 0, 1, 2, 3
 L_CELL, L_PARTNER, L_FACE, L_NEXT, L_PREV = 0, 3, 4, 5, 6
 
 MARGIN = 1e-9   # relative: cells are at least (1 + MARGIN) x the largest diameter wide, for the round-off of positions
+MIN_CELLS = 4   # cells a side at the least (see the module docstring: periodic images)
 
 # counters after the general driver's (COUNTER_NAMES)
 C_CROSSINGS = N_COUNTERS
@@ -61,7 +66,7 @@ FLIGHT_COUNTER_NAMES = COUNTER_NAMES + ("cell_crossings",)
 
 def cell_grid(params, diameters) -> np.ndarray:
     """Cells per axis (3,) of the periodic box for these spheres: as many as fit at (1 + MARGIN) x the largest
-    diameter; the driver needs at least 3 per axis."""
+    diameter; the driver needs at least MIN_CELLS per axis."""
     d_max = float(np.max(diameters)) * (1.0 + MARGIN)
     periods = np.array([params.lateral_period, params.vertical_period, params.lateral_period], float)
     return np.floor(periods / d_max).astype(np.int64)

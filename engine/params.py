@@ -103,9 +103,10 @@ class Params:
             Simulation.counters["missed_overlaps"]; engine/stepped.py).
         collision_scheme: how the exact detection finds its contacts; the same collisions either way, up to round-off.
             "auto" (default): "free-flight" where it applies, "blocks" elsewhere. "free-flight" (engine/flights.py):
-            for straight flights between collisions (drag = "none", no turbulence, gravity = 0, a box periodic along
-            every axis, contact_solver = "auto"): neighbour lists with a shell, one event per particle. "blocks"
-            (engine/collisions.py): the general scheme, for any scene (kept selectable for checks).
+            for straight flights between collisions (drag = "none", no turbulence, gravity = 0, contact_solver =
+            "auto", a box periodic along every axis and at least 4 largest diameters wide): cells with crossing
+            events, one event per particle. "blocks" (engine/collisions.py): the general scheme, for any scene
+            (kept selectable for checks).
         collision_step: s, the step of the stepped detection.
         collision_neighbours: the stepped detection's neighbour rule: "reach" (i and j are neighbours when closer than
             sigma + (|u_i - w| + |u_j - w|) dt, w the puff's mean velocity: every pair that can meet on straight lines

@@ -301,16 +301,22 @@ def _array(name, value, shape):
 
 def _exact_collider(sim, params, diameters):
     """The driver of the exact collisions: free flights (engine/flights.py) where Params.collision_scheme allows it
-    and the scene has only straight flights in a periodic box, blocks otherwise. (A periodic box is at least 4
-    diameters wide, _check_periods, so it holds the free-flight driver's 3 cells a side.)"""
+    and the scene has only straight flights in a periodic box of at least 4 cells a side, blocks otherwise."""
     obstacles = params.free_flight_obstacles
+    if not obstacles:
+        from .flights import MIN_CELLS, cell_grid
+        cells = cell_grid(params, diameters)
+        if cells.min() < MIN_CELLS:
+            obstacles = (f"a periodic box {params.lateral_period:g} x {params.vertical_period:g} m, which holds "
+                         f"{cells.min()} cells of the largest diameter ({float(diameters.max()):g} m) along an axis "
+                         f"(needs {MIN_CELLS})")
     if params.collision_scheme == "free-flight" and obstacles:
         # checked here, not in Params: a scene may set its periodic box only when it builds the run
         raise ValueError(f"Params.collision_scheme = 'free-flight' needs straight flights in a periodic box, and this "
                          f"run has {obstacles}; use 'auto' (free flights where they apply) or 'blocks'")
     if params.collision_scheme != "blocks" and not obstacles:
-        from .flights import FlightCollider, cell_grid
-        return FlightCollider(sim, cell_grid(params, diameters))
+        from .flights import FlightCollider
+        return FlightCollider(sim, cells)
     from .collisions import Collider
     return Collider(sim)
 

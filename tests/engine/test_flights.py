@@ -118,9 +118,43 @@ def test_the_scheme_is_chosen_from_the_params():
     assert driver(gravity=9.81) == "Collider"
     assert driver(contact_solver="root-search") == "Collider"
     assert driver(lateral_period=None) == "Collider"
+    # a box 4 diameters wide holds 3 cells a side (cells are 1 + 1e-9 diameters wide): blocks
+    d0 = float(d.max())
+    p4 = dict(params, lateral_period=4 * d0, vertical_period=4 * d0)
+    x4 = random_spheres(np.random.default_rng(1), 12, 4 * d0, d0)
+    assert type(Simulation.from_arrays(Params(**p4), x4, v[:12], d[:12], rho[:12])._collider).__name__ == "Collider"
+    with pytest.raises(ValueError, match="holds 3 cells"):
+        Simulation.from_arrays(Params(**dict(p4, collision_scheme="free-flight")), x4, v[:12], d[:12], rho[:12])
     with pytest.raises(ValueError, match="gravity = 9.81"):
         driver(gravity=9.81, collision_scheme="free-flight")
     with pytest.raises(ValueError, match="drag = 'stokes'"):
         driver(drag="stokes", collision_scheme="free-flight")
     with pytest.raises(ValueError, match="collision_scheme"):
         Params(**dict(params, collision_scheme="cells"))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_pairs_that_change_periodic_image(seed):
+    """12 spheres in a box of 4.05 diameters (4 cells a side, the fewest the driver takes): over 3 ms each pair
+    changes its nearest periodic image many times, and a pair predicted on one image may touch through another.
+    The same log as the block driver (which predicts every pair anew at each block), and no overlap at the end."""
+    rng = np.random.default_rng(seed)
+    d0 = 1e-4
+    box = 4.05 * d0
+    x = random_spheres(rng, 12, box, d0)
+    v = rng.normal(0, 0.1, (12, 3))
+    params = dict(drag="none", turbulence=False, gravity=0.0, lateral_period=box, vertical_period=box,
+                  tangential_restitution=-1.0, collisions=True, record_collisions=True, stations=(), lag_window=0.0,
+                  sample_interval=1e-3)
+    logs = {}
+    for scheme in ("free-flight", "blocks"):
+        sim = Simulation.from_arrays(Params(collision_scheme=scheme, **params), x, v, np.full(12, d0),
+                                     np.full(12, 2500.0)).advance(3e-3)
+        logs[scheme] = sim.collision_log()
+        p = sim.snapshot().position
+        dx = p[None] - p[:, None]
+        dx -= box * np.round(dx / box)
+        r = np.sqrt((dx ** 2).sum(-1)) + np.eye(12)
+        assert r.min() >= d0 * (1 - 1e-9), f"{scheme}: overlap {r.min() / d0!r} sigma"
+    assert len(logs["blocks"]) >= 10
+    assert_same_log(logs["free-flight"], logs["blocks"], RTOL, f"seed {seed}")
