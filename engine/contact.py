@@ -247,8 +247,32 @@ def _line_of_centres(F, i, j, lateral_period, vertical_period):
     d0 = minimum_image(F[j, X0] - F[i, X0], lateral_period)
     d1 = minimum_image(F[j, X0 + 1] - F[i, X0 + 1], vertical_period)
     d2 = minimum_image(F[j, X0 + 2] - F[i, X0 + 2], lateral_period)
+    return unit_vector(d0, d1, d2)
+
+
+@kernel(_nrt=False)
+def unit_vector(d0, d1, d2):
+    """d / |d|."""
     norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     return d0 / norm, d1 / norm, d2 / norm
+
+
+@kernel(_nrt=False)
+def contact_slip(F, i, j, n0, n1, n2):
+    """(g0, g1, g2, g.n): the contact-point relative velocity g = (v_i - v_j) + (r_i w_i + r_j w_j) x n of pair
+    (i, j) with unit normal n from i to j (velocities and spins of F, as at the contact), and its normal component,
+    > 0 where the pair approaches: what :func:`resolve` acts on, for a driver that must predict a touching pair
+    exactly as resolve will treat it."""
+    ri = 0.5 * F[i, DIAMETER]
+    rj = 0.5 * F[j, DIAMETER]
+    wx = ri * F[i, OMEGA] + rj * F[j, OMEGA]
+    wy = ri * F[i, OMEGA + 1] + rj * F[j, OMEGA + 1]
+    wz = ri * F[i, OMEGA + 2] + rj * F[j, OMEGA + 2]
+    g0 = F[i, V0] - F[j, V0] + (wy * n2 - wz * n1)
+    g1 = F[i, V0 + 1] - F[j, V0 + 1] + (wz * n0 - wx * n2)
+    g2 = F[i, V0 + 2] - F[j, V0 + 2] + (wx * n1 - wy * n0)
+    # normal approach speed of the centres (rotation does not move the centres along n)
+    return g0, g1, g2, g0 * n0 + g1 * n1 + g2 * n2
 
 
 @kernel(_nrt=False)
@@ -263,15 +287,7 @@ def resolve(F, i, j, P):
     rj = 0.5 * F[j, DIAMETER]
     mi = F[i, MASS]
     mj = F[j, MASS]
-    # contact-point relative velocity g = (v_i - v_j) + (r_i w_i + r_j w_j) x n
-    wx = ri * F[i, OMEGA] + rj * F[j, OMEGA]
-    wy = ri * F[i, OMEGA + 1] + rj * F[j, OMEGA + 1]
-    wz = ri * F[i, OMEGA + 2] + rj * F[j, OMEGA + 2]
-    g0 = F[i, V0] - F[j, V0] + (wy * n2 - wz * n1)
-    g1 = F[i, V0 + 1] - F[j, V0 + 1] + (wz * n0 - wx * n2)
-    g2 = F[i, V0 + 2] - F[j, V0 + 2] + (wx * n1 - wy * n0)
-    # normal approach speed of the centres (rotation does not move the centres along n)
-    gn = g0 * n0 + g1 * n1 + g2 * n2
+    g0, g1, g2, gn = contact_slip(F, i, j, n0, n1, n2)
     if not gn > 0.0:
         return gn
     e = P[P_RESTITUTION] if gn > P[P_INELASTIC] else 1.0

@@ -40,7 +40,7 @@ import numpy as np
 from . import ahead
 from .collision_log import log_array, new_log, record_collision
 from .collisions import C_COLLISIONS, C_PREDICTIONS, C_SKIPPED, C_STALE, COUNTER_NAMES, N_COUNTERS
-from .contact import resolve, straight_root
+from .contact import contact_slip, resolve, straight_root, unit_vector
 from .jit import kernel
 from .layout import COLLISIONS, DIAMETER, P_PERIODS, P_RECORD, STAMP, T0, V0, X0
 from .motion import move_to
@@ -58,6 +58,7 @@ L_CELL, L_PARTNER, L_FACE, L_NEXT, L_PREV = 0, 3, 4, 5, 6
 
 MARGIN = 1e-9   # relative: cells are at least (1 + MARGIN) x the largest diameter wide, for the round-off of positions
 MIN_CELLS = 4   # cells a side at the least (see the module docstring: periodic images)
+CELLS_PER_PARTICLE = 16   # the most cells a particle (10 in the gas bench at 0.05, 2.5 at 0.10: not limited)
 
 # counters after the general driver's (COUNTER_NAMES)
 C_CROSSINGS = N_COUNTERS
@@ -66,10 +67,17 @@ FLIGHT_COUNTER_NAMES = COUNTER_NAMES + ("cell_crossings",)
 
 def cell_grid(params, diameters) -> np.ndarray:
     """Cells per axis (3,) of the periodic box for these spheres: as many as fit at (1 + MARGIN) x the largest
-    diameter; the driver needs at least MIN_CELLS per axis."""
+    diameter, but no more than about CELLS_PER_PARTICLE a particle in all (a dilute gas would otherwise need a
+    cell table far larger than its particles; wider cells are always allowed); the driver needs at least MIN_CELLS
+    per axis."""
     d_max = float(np.max(diameters)) * (1.0 + MARGIN)
     periods = np.array([params.lateral_period, params.vertical_period, params.lateral_period], float)
-    return np.floor(periods / d_max).astype(np.int64)
+    cells = np.floor(periods / d_max).astype(np.int64)
+    most = CELLS_PER_PARTICLE * max(len(diameters), 1)
+    if np.prod(cells.astype(float)) > most:
+        shrink = (most / np.prod(cells.astype(float))) ** (1.0 / 3.0)
+        cells = np.maximum(np.floor(cells * shrink).astype(np.int64), min(MIN_CELLS, int(cells.min())))
+    return cells
 
 
 def cell_tables(nc) -> np.ndarray:
@@ -96,14 +104,19 @@ def copy_path(F, G, i):
 
 
 @kernel(_nrt=False)
-def flight_contact(G, i, j, t, t_end, lateral, vertical):
+def flight_contact(F, G, i, j, t, t_end, lateral, vertical):
     """The first contact of the straight paths of i and j after t and before t_end (inf: none): the numbers of
-    contact.straight_contact_time for these paths (the same terms in the same order), read from G."""
+    contact.straight_contact_time for these paths (the same terms in the same order), read from G. A pair touching
+    at t is a contact now only if contact.resolve will find it approaching (contact.contact_slip, with the spins of
+    F): where the two tests differ at round-off, the pair would be predicted and skipped without end."""
     si = t - G[i, G_T0]
     sj = t - G[j, G_T0]
     dx2 = 0.0
     dxdv = 0.0
     dv2 = 0.0
+    d0 = 0.0
+    d1 = 0.0
+    d2 = 0.0
     for c in range(3):
         d = (G[j, G_X + c] + sj * G[j, G_V + c]) - (G[i, G_X + c] + si * G[i, G_V + c])
         d = minimum_image(d, vertical if c == 1 else lateral)
@@ -111,6 +124,12 @@ def flight_contact(G, i, j, t, t_end, lateral, vertical):
         dx2 += d * d
         dxdv += d * dv
         dv2 += dv * dv
+        if c == 0:
+            d0 = d
+        elif c == 1:
+            d1 = d
+        else:
+            d2 = d
     if not dxdv < 0.0:
         return math.inf
     scale = 0.0
@@ -118,7 +137,10 @@ def flight_contact(G, i, j, t, t_end, lateral, vertical):
         scale += abs(G[i, G_X + c]) + abs(G[j, G_X + c])
     y = straight_root(dx2, dxdv, dv2, 0.5 * (G[i, G_DIAMETER] + G[j, G_DIAMETER]), scale)
     if y == 0.0:
-        return t
+        # touching: d is the separation that resolve will see once both are moved to t (the same sums)
+        n0, n1, n2 = unit_vector(d0, d1, d2)
+        _, _, _, gn = contact_slip(F, i, j, n0, n1, n2)
+        return t if gn > 0.0 else math.inf
     tc = t + y
     return tc if tc < t_end else math.inf
 
@@ -156,7 +178,7 @@ def flat_cell(L, tab, i):
 
 
 @kernel(_nrt=False)
-def predict_cells(G, L, P, tab, head, i, t, exclude, best, bj, x0, x1, y0, y1, z0, z1, counters):
+def predict_cells(F, G, L, P, tab, head, i, t, exclude, best, bj, x0, x1, y0, y1, z0, z1, counters):
     """The first contact of i after t among the particles of the cells at offsets x0 .. x1, y0 .. y1, z0 .. z1 from
     its own, earlier than ``best`` (with partner bj: kept if none is earlier); ``exclude`` is left out. Returns
     (time, partner)."""
@@ -174,7 +196,7 @@ def predict_cells(G, L, P, tab, head, i, t, exclude, best, bj, x0, x1, y0, y1, z
                 while m >= 0:
                     if m != i and m != exclude:
                         counters[C_PREDICTIONS] += 1
-                        tc = flight_contact(G, i, m, t, best, lateral, vertical)
+                        tc = flight_contact(F, G, i, m, t, best, lateral, vertical)
                         if tc < best:
                             best = tc
                             bj = m
@@ -183,7 +205,7 @@ def predict_cells(G, L, P, tab, head, i, t, exclude, best, bj, x0, x1, y0, y1, z
 
 
 @kernel(_nrt=False)
-def predict_pair(G, L, P, nc, tab, head, i, j, t, counters):
+def predict_pair(F, G, L, P, nc, tab, head, i, j, t, counters):
     """The first contacts after t of i and of j (the pair of a collision just processed, each left out of the
     other's) among the particles of the 27 cells around each, in one pass over the union of the two blocks of cells
     (j's cell is i's or a neighbour). Returns (time, partner) of i, then of j."""
@@ -219,13 +241,13 @@ def predict_pair(G, L, P, nc, tab, head, i, j, t, counters):
                     if m != i and m != j:
                         if near_i:
                             counters[C_PREDICTIONS] += 1
-                            tc = flight_contact(G, i, m, t, best_i, lateral, vertical)
+                            tc = flight_contact(F, G, i, m, t, best_i, lateral, vertical)
                             if tc < best_i:
                                 best_i = tc
                                 bi = m
                         if near_j:
                             counters[C_PREDICTIONS] += 1
-                            tc = flight_contact(G, j, m, t, best_j, lateral, vertical)
+                            tc = flight_contact(F, G, j, m, t, best_j, lateral, vertical)
                             if tc < best_j:
                                 best_j = tc
                                 bj = m
@@ -248,11 +270,11 @@ def set_crossing(G, S, L, width, i, t):
 
 
 @kernel(_nrt=False)
-def fill_slot(G, S, L, I, P, tab, width, head, i, t, exclude, counters):
+def fill_slot(F, G, S, L, I, P, tab, width, head, i, t, exclude, counters):
     """Particle i's slot afresh from time t: its first contact with the particles of the 27 cells around it
     (``exclude`` left out: the partner of the collision just processed) and its next crossing."""
     set_crossing(G, S, L, width, i, t)
-    tc, partner = predict_cells(G, L, P, tab, head, i, t, exclude, math.inf, -1, -1, 1, -1, 1, -1, 1, counters)
+    tc, partner = predict_cells(F, G, L, P, tab, head, i, t, exclude, math.inf, -1, -1, 1, -1, 1, -1, 1, counters)
     set_contact(S, L, I, i, tc, partner)
 
 
@@ -349,7 +371,7 @@ def start_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, t, counters):
             L[i, L_CELL + k] = int(cell) % nc[k]
         link(L, tab, head, i)
     for i in range(n):
-        fill_slot(G, S, L, I, P, tab, width, head, i, t, -1, counters)
+        fill_slot(F, G, S, L, I, P, tab, width, head, i, t, -1, counters)
         requeue(S, tk, tw, i)
 
 
@@ -371,7 +393,7 @@ def run_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, counters, log_t,
             x0, x1 = (o, o) if k == 0 else (-1, 1)
             y0, y1 = (o, o) if k == 1 else (-1, 1)
             z0, z1 = (o, o) if k == 2 else (-1, 1)
-            tc, partner = predict_cells(G, L, P, tab, head, i, t, -1, S[i, S_CONTACT], L[i, L_PARTNER], x0, x1,
+            tc, partner = predict_cells(F, G, L, P, tab, head, i, t, -1, S[i, S_CONTACT], L[i, L_PARTNER], x0, x1,
                                         y0, y1, z0, z1, counters)
             if tc < S[i, S_CONTACT]:
                 set_contact(S, L, I, i, tc, partner)
@@ -381,7 +403,7 @@ def run_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, counters, log_t,
         j = np.int64(L[i, L_PARTNER])
         if I[j, STAMP] != S[i, S_STAMP]:
             counters[C_STALE] += 1
-            fill_slot(G, S, L, I, P, tab, width, head, i, t, -1, counters)
+            fill_slot(F, G, S, L, I, P, tab, width, head, i, t, -1, counters)
             requeue(S, tk, tw, i)
             continue
         move_to(F, i, t, True)
@@ -391,7 +413,7 @@ def run_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, counters, log_t,
         copy_path(F, G, j)
         if not gn > 0.0:
             counters[C_SKIPPED] += 1
-            fill_slot(G, S, L, I, P, tab, width, head, i, t, j, counters)
+            fill_slot(F, G, S, L, I, P, tab, width, head, i, t, j, counters)
             requeue(S, tk, tw, i)
             continue
         counters[C_COLLISIONS] += 1
@@ -401,7 +423,7 @@ def run_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, counters, log_t,
         I[j, STAMP] += 1
         if record:
             log_t, log_i, log_j, n_log = record_collision(log_t, log_i, log_j, n_log, t, i, j)
-        ti, pi, tj, pj = predict_pair(G, L, P, nc, tab, head, i, j, t, counters)
+        ti, pi, tj, pj = predict_pair(F, G, L, P, nc, tab, head, i, j, t, counters)
         set_contact(S, L, I, i, ti, pi)
         set_contact(S, L, I, j, tj, pj)
         for q in (i, j):

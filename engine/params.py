@@ -267,7 +267,7 @@ class Params:
     @property
     def free_flight_obstacles(self) -> str:
         """What keeps the free-flight scheme (engine/flights.py) from this scene ('' where it applies, as far as
-        the Params tell: the box must also hold 3 cells of the largest diameter plus the shell per axis)."""
+        the Params tell: the box must also hold 4 cells of the largest diameter a side)."""
         reasons = []
         if self.drag != "none":
             reasons.append(f"drag = {self.drag!r} (needs 'none')")

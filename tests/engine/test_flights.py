@@ -158,3 +158,44 @@ def test_pairs_that_change_periodic_image(seed):
         assert r.min() >= d0 * (1 - 1e-9), f"{scheme}: overlap {r.min() / d0!r} sigma"
     assert len(logs["blocks"]) >= 10
     assert_same_log(logs["free-flight"], logs["blocks"], RTOL, f"seed {seed}")
+
+
+# sphere 0 moving tangentially while it touches spheres 1 and 2 (at rest; 3 is far off), in a box of 6 diameters:
+# positions chosen (by a random search) where the sum D.Dv of the contact prediction is below zero for both touching
+# pairs while the impulse's approach speed g.n, the same product summed in another order, is not above zero
+TOUCHING = dict(
+    x=[[1.699653604513567e-05, -4.682315658845915e-06, -4.876999571442153e-05],
+       [1.5893186465761565e-05, 8.915916784127052e-05, -1.4236554035332109e-05],
+       [1.8099885624509774e-05, -9.852379915896235e-05, -8.330343739351096e-05],
+       [-5.098960813540701e-05, 1.4046946976537734e-05, 0.0001463099871432646]],
+    v0=[-0.08156120815963153, 0.019135230467898782, -0.05460414158726108])
+
+
+def test_touching_pairs_that_do_not_approach_end():
+    """A touching pair is a contact now only if the impulse will find it approaching: otherwise a sphere touching two
+    such partners at once had its contact predicted and skipped, one partner after the other, without end. Run in a
+    child process with a time limit; the same log as the block driver (no collision), nothing skipped, no overlap."""
+    import subprocess
+
+    code = f"""
+import numpy as np
+from engine import Params, Simulation
+x = np.array({TOUCHING['x']!r}); v = np.zeros((4, 3)); v[0] = {TOUCHING['v0']!r}
+d0 = 1e-4; box = 6 * d0
+out = []
+for scheme in ("free-flight", "blocks"):
+    p = Params(drag="none", turbulence=False, gravity=0.0, lateral_period=box, vertical_period=box,
+               tangential_restitution=-1.0, record_collisions=True, stations=(), lag_window=0.0,
+               sample_interval=1e-3, collision_scheme=scheme)
+    sim = Simulation.from_arrays(p, x, v, np.full(4, d0), np.full(4, 2500.0)).advance(1e-3)
+    pos = sim.snapshot().position
+    dx = pos[None] - pos[:, None]; dx -= box * np.round(dx / box)
+    gap = (np.sqrt((dx ** 2).sum(-1)) + np.eye(4)).min() / d0
+    out.append((len(sim.collision_log()), sim.counters["non_approaching_contacts"], gap))
+print(out)
+"""
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    (n_ff, skipped_ff, gap_ff), (n_bl, _, gap_bl) = eval(run.stdout.strip().splitlines()[-1])
+    assert n_ff == n_bl and skipped_ff == 0
+    assert gap_ff >= 1 - 1e-9 and gap_bl >= 1 - 1e-9
