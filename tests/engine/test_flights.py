@@ -42,8 +42,8 @@ def gas(n, phi, seed, d=1e-4, sizes=None, **changes):
     return params, x, v, diam, np.full(n, 2500.0)
 
 
-# (gas arguments, horizon): each particle collides one to four times (the largest time difference found, 2e-13, is
-# at the end of the dense case; over longer horizons a grazing collision now and then amplifies the round-off past
+# (gas arguments, horizon): each particle collides one to four times (the largest time difference found, 3e-13, is
+# at the end of the capped-cells case: the longer the free path, the more a collision amplifies round-off; over longer horizons a grazing collision now and then amplifies the round-off past
 # 1e-12 while the pairs stay the same)
 CASES = {
     "dilute": (dict(n=400, phi=0.05, seed=11), 1.6e-3),
@@ -51,6 +51,8 @@ CASES = {
     "four-cells-a-side": (dict(n=40, phi=0.2, seed=13), 1.8e-3),
     "two-sizes": (dict(n=200, phi=0.15, seed=14, sizes=6e-5), 1.2e-3),
     "rough-inelastic": (dict(n=200, phi=0.15, seed=15, restitution=0.7, tangential_restitution=0.4), 2e-3),
+    # 55 diameters a side: 21 cells of 2.2 diameters instead of 55 of one, the cap of 16 cells a particle
+    "capped-cells": (dict(n=600, phi=0.003, seed=18), 1.8e-2),
 }
 
 
@@ -81,6 +83,8 @@ def test_free_flights_equal_the_blocks(case):
           f"{c['predictions']} predictions, {c['lapsed_events']} lapsed; blocks: {bl.counters['predictions']} "
           f"predictions in {bl.counters['blocks']} blocks")
     assert c["cell_crossings"] > 0 and c["blocks"] == 0
+    cells, width = ff._collider.nc, ff._collider.width
+    assert np.all(width >= sa.diameter.max()) and (np.prod(cells) <= 16 * len(sa.diameter) or case != "capped-cells")
 
 
 def test_the_same_run_however_it_is_advanced():
