@@ -3,8 +3,10 @@
 Without drag, turbulence and gravity every particle flies on a straight line from one collision to the next and has
 no events of its own. In a box periodic along every axis (the hard-sphere gas) such a scene needs none of the general
 driver's machinery (collisions.py: time blocks, balls around curved paths, own events). This driver keeps the same
-physics (contact times from contact.straight_contact_time, impulses from contact.resolve, the same trajectories and
-counters) and is chosen for such scenes by Params.collision_scheme = "auto".
+physics (contact times by contact.straight_root, as contact.straight_contact_time finds them, impulses from
+contact.resolve, the same trajectories and counters) and is chosen for such scenes by Params.collision_scheme =
+"auto". A pair touching at the prediction counts as a contact now only where resolve will find it approaching
+(contact.contact_slip): the two tests in other orders of summation could disagree at round-off.
 
 Cells with crossings. The box is cut into a periodic grid of cells no narrower than the largest diameter, so two
 spheres can touch only while they sit in the same or in adjacent cells (27 around each). A particle's cell changes
