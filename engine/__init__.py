@@ -30,7 +30,7 @@ The statistics (sampling.py, stats.py) are streaming sums over the particles at 
 drivers from the closed-form paths. Every kernel releases the GIL while it runs, and those that share work over
 threads write only their own chunks (threads.py). Every kernel is compiled with the same numba options (jit.py), and
 numba's cache lives in a folder named after the engine's sources (_cache.py); a first start with collisions compiles
-the block's event loop in a second process meanwhile, on the other core (ahead.py).
+its driver's event loop in a second process meanwhile, on the other core (ahead.py).
 """
 
 import os as _os

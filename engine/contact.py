@@ -92,12 +92,19 @@ def contact_tolerance(sigma, scale):
 
 
 @kernel(_nrt=False)
-def _contact_tolerance(F, i, j):
-    """(sigma, sigma², f_tol) of pair (i, j): see :func:`contact_tolerance`."""
+def _size_and_scale(F, i, j):
+    """(sigma, scale) of pair (i, j): the contact distance and the sum of the |x0| components (contact_tolerance)."""
     sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
     scale = 0.0
     for c in range(3):
         scale += abs(F[i, X0 + c]) + abs(F[j, X0 + c])
+    return sigma, scale
+
+
+@kernel(_nrt=False)
+def _contact_tolerance(F, i, j):
+    """(sigma, sigma², f_tol) of pair (i, j): see :func:`contact_tolerance`."""
+    sigma, scale = _size_and_scale(F, i, j)
     return sigma, sigma * sigma, contact_tolerance(sigma, scale)
 
 
@@ -210,10 +217,7 @@ def straight_contact_time(F, i, j, t_start, t_end, ballistic, lateral_period, ve
     dx2, dxdv, dv2, _, _, _, _, _, _ = pair_state(F, i, j, t_start, ballistic, lateral_period, vertical_period)
     if not dxdv < 0.0:
         return math.inf, 0     # not approaching (tested first: the pair's size is then not needed)
-    sigma = 0.5 * (F[i, DIAMETER] + F[j, DIAMETER])
-    scale = 0.0
-    for c in range(3):
-        scale += abs(F[i, X0 + c]) + abs(F[j, X0 + c])
+    sigma, scale = _size_and_scale(F, i, j)
     y = straight_root(dx2, dxdv, dv2, sigma, scale)
     if y == 0.0:
         return t_start, 0

@@ -18,7 +18,7 @@ was predicted against, and its next face crossing. The event queue is a tourname
 the earlier of the two: the root is the next event, and a particle's new time walks up from its leaf (a binary
 heap took 1.6 times as long per update, timed on this queue's pattern of updates).
 - A collision changes both paths: each is predicted afresh against the 27 cells around it (one pass over the union of
-  the two blocks of cells).
+  the two blocks of cells, which visits fewer cells, ran 3 % slower than two passes).
 - A crossing changes no path: the particle is predicted against the 9 cells that just became adjacent only, and
   keeps its first contact with the others.
 - A contact whose partner has changed path since (a lapsed slot) makes the particle predicted afresh; its time is
@@ -83,13 +83,13 @@ def cell_grid(params, diameters) -> np.ndarray:
 
 
 def cell_tables(nc) -> np.ndarray:
-    """tab (3, max(nc) + 4): tab[k, c + 2 + o] is the flat-index term of the cell at offset o (-2 .. 2) from cell c
-    along axis k, wrapped: the flat index of cell (x, y, z) is tab[0, x + 2] + tab[1, y + 2] + tab[2, z + 2]."""
+    """tab (3, max(nc) + 2): tab[k, c + 1 + o] is the flat-index term of the cell at offset o (-1, 0, 1) from cell c
+    along axis k, wrapped: the flat index of cell (x, y, z) is tab[0, x + 1] + tab[1, y + 1] + tab[2, z + 1]."""
     stride = (nc[1] * nc[2], nc[2], 1)
-    tab = np.zeros((3, int(max(nc)) + 4), np.int64)
+    tab = np.zeros((3, int(max(nc)) + 2), np.int64)
     for k in range(3):
-        for c in range(-2, int(nc[k]) + 2):
-            tab[k, c + 2] = (c % nc[k]) * stride[k]
+        for c in range(-1, int(nc[k]) + 1):
+            tab[k, c + 1] = (c % nc[k]) * stride[k]
     return tab
 
 
@@ -176,7 +176,7 @@ def next_crossing(G, S, width, i, t):
 @kernel(_nrt=False)
 def flat_cell(L, tab, i):
     """The flat index of particle i's cell."""
-    return tab[0, L[i, L_CELL] + 2] + tab[1, L[i, L_CELL + 1] + 2] + tab[2, L[i, L_CELL + 2] + 2]
+    return tab[0, L[i, L_CELL] + 1] + tab[1, L[i, L_CELL + 1] + 1] + tab[2, L[i, L_CELL + 2] + 1]
 
 
 @kernel(_nrt=False)
@@ -186,9 +186,9 @@ def predict_cells(F, G, L, P, tab, head, i, t, exclude, best, bj, x0, x1, y0, y1
     (time, partner)."""
     lateral = P[P_PERIODS]
     vertical = P[P_PERIODS + 1]
-    cx = L[i, L_CELL] + 2
-    cy = L[i, L_CELL + 1] + 2
-    cz = L[i, L_CELL + 2] + 2
+    cx = L[i, L_CELL] + 1
+    cy = L[i, L_CELL + 1] + 1
+    cz = L[i, L_CELL + 2] + 1
     for ox in range(x0, x1 + 1):
         fx = tab[0, cx + ox]
         for oy in range(y0, y1 + 1):
@@ -204,57 +204,6 @@ def predict_cells(F, G, L, P, tab, head, i, t, exclude, best, bj, x0, x1, y0, y1
                             bj = m
                     m = L[m, L_NEXT]
     return best, bj
-
-
-@kernel(_nrt=False)
-def predict_pair(F, G, L, P, nc, tab, head, i, j, t, counters):
-    """The first contacts after t of i and of j (the pair of a collision just processed, each left out of the
-    other's) among the particles of the 27 cells around each, in one pass over the union of the two blocks of cells
-    (j's cell is i's or a neighbour). Returns (time, partner) of i, then of j."""
-    lateral = P[P_PERIODS]
-    vertical = P[P_PERIODS + 1]
-    dx = L[j, L_CELL] - L[i, L_CELL]
-    dy = L[j, L_CELL + 1] - L[i, L_CELL + 1]
-    dz = L[j, L_CELL + 2] - L[i, L_CELL + 2]
-    # j's cell as an offset -1, 0, 1 from i's (across the periodic boundary too)
-    dx = dx - nc[0] if dx > 1 else (dx + nc[0] if dx < -1 else dx)
-    dy = dy - nc[1] if dy > 1 else (dy + nc[1] if dy < -1 else dy)
-    dz = dz - nc[2] if dz > 1 else (dz + nc[2] if dz < -1 else dz)
-    cx = L[i, L_CELL] + 2
-    cy = L[i, L_CELL + 1] + 2
-    cz = L[i, L_CELL + 2] + 2
-    best_i = math.inf
-    best_j = math.inf
-    bi = -1
-    bj = -1
-    for ox in range(min(-1, dx - 1), max(1, dx + 1) + 1):
-        fx = tab[0, cx + ox]
-        ix = -1 <= ox <= 1
-        jx = -1 <= ox - dx <= 1
-        for oy in range(min(-1, dy - 1), max(1, dy + 1) + 1):
-            fxy = fx + tab[1, cy + oy]
-            iy = ix and -1 <= oy <= 1
-            jy = jx and -1 <= oy - dy <= 1
-            for oz in range(min(-1, dz - 1), max(1, dz + 1) + 1):
-                near_i = iy and -1 <= oz <= 1
-                near_j = jy and -1 <= oz - dz <= 1
-                m = head[fxy + tab[2, cz + oz]]
-                while m >= 0:
-                    if m != i and m != j:
-                        if near_i:
-                            counters[C_PREDICTIONS] += 1
-                            tc = flight_contact(F, G, i, m, t, best_i, lateral, vertical)
-                            if tc < best_i:
-                                best_i = tc
-                                bi = m
-                        if near_j:
-                            counters[C_PREDICTIONS] += 1
-                            tc = flight_contact(F, G, j, m, t, best_j, lateral, vertical)
-                            if tc < best_j:
-                                best_j = tc
-                                bj = m
-                    m = L[m, L_NEXT]
-    return best_i, bi, best_j, bj
 
 
 @kernel(_nrt=False)
@@ -425,12 +374,10 @@ def run_flights(F, G, S, L, I, P, nc, tab, width, head, tk, tw, counters, log_t,
         I[j, STAMP] += 1
         if record:
             log_t, log_i, log_j, n_log = record_collision(log_t, log_i, log_j, n_log, t, i, j)
-        ti, pi, tj, pj = predict_pair(F, G, L, P, nc, tab, head, i, j, t, counters)
-        set_contact(S, L, I, i, ti, pi)
-        set_contact(S, L, I, j, tj, pj)
-        for q in (i, j):
-            set_crossing(G, S, L, width, q, t)
-            requeue(S, tk, tw, q)
+        fill_slot(F, G, S, L, I, P, tab, width, head, i, t, j, counters)
+        requeue(S, tk, tw, i)
+        fill_slot(F, G, S, L, I, P, tab, width, head, j, t, i, counters)
+        requeue(S, tk, tw, j)
     return log_t, log_i, log_j, n_log
 
 
