@@ -104,7 +104,15 @@ def _run_child(job: str, extra_env: dict) -> None:
             # every kernel of the job is compiled and written to the cache (numba writes each as it is compiled):
             # the runs need not wait for the child's interpreter to shut down (0.4 s), nor the next child
             _finish(job, None)
-            threading.Thread(target=proc.communicate, name="puffviz-warmup-reap", daemon=True).start()
+            with _LOCK:
+                _PROCS[job] = proc       # what it does after that (see CHILD_SCRIPT) ends with the server too
+
+            def reap():
+                proc.communicate()
+                with _LOCK:
+                    if _PROCS.get(job) is proc:
+                        _PROCS.pop(job)
+            threading.Thread(target=reap, name="puffviz-warmup-reap", daemon=True).start()
             return
     err = proc.stderr.read()
     rc = proc.wait()
@@ -240,4 +248,8 @@ sim.snapshot()
 sim.statistics()
 sim.counters
 say(ready=True)
+if job == "collisions":
+    # the last job, once its runs' kernels are ready: the culling of hidden points that large puffs' pictures use
+    from puffviz.render.occlusion import warm
+    warm()
 """

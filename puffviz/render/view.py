@@ -49,6 +49,7 @@ from ..palette import (COLLISION_COLORMAP, NO_COLLISION_COLOR, SPEED_COLORMAP, V
                        station_color)
 from ..units import CM
 from .frames import check_size
+from .occlusion import Occlusion
 
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -89,7 +90,9 @@ class _Viewport:
         self.renderer = renderer
         self.label = label
         self.snapshot = None
-        self.mesh = None
+        self.mesh = None        # every particle
+        self.drawn = None       # what the actor draws: the mesh, or the particles that can show (cull_hidden)
+        self.occlusion = None
         self.actor = None
         self.stations = []      # (y cm, fill actor, edge actor, label actor)
         self.texts = {}
@@ -226,6 +229,10 @@ class PuffView:
     n_particles : particles to allocate for before the first update (any update may change the count).
     spheres : draw the points as small shaded spheres (default); False draws flat round-less points, which costs
         about two thirds as much per particle on a software renderer (the app uses them for very large puffs).
+    cull_hidden : with flat points of a whole number of pixels, hand the renderer only the points that can show a
+        pixel under the current camera (:mod:`.occlusion`: the same picture, pixel for pixel; of 100,000 copper
+        particles about 15,000 show). False, or spheres: every particle is drawn. ``views[k].mesh`` always holds
+        every particle; ``views[k].drawn`` what was drawn last.
     """
 
     def __init__(self, scene=None, *, title: str | None = None, grid_mesh: float | None = None,
@@ -236,7 +243,7 @@ class PuffView:
                  follow: bool = True, azimuth: float = 35.0, elevation: float = 12.0, zoom: float = 1.0,
                  show_axes: bool = True, show_gauge: bool = True, show_stations: bool = True,
                  antialias: bool = False, gradient: bool = False, off_screen: bool = True, n_particles: int = 1,
-                 spheres: bool = True):
+                 spheres: bool = True, cull_hidden: bool = True):
         import pyvista as pv
 
         self._pv = pv
@@ -277,6 +284,9 @@ class PuffView:
         self.zoom = float(zoom)
         self.show_axes, self.show_gauge, self.show_stations = bool(show_axes), bool(show_gauge), bool(show_stations)
         self.spheres = bool(spheres)
+        # culling is exact for opaque flat points of a whole number of pixels without multisampling only
+        self.cull_hidden = (bool(cull_hidden) and not self.spheres and not antialias
+                            and self.point_size == round(self.point_size))
         self._font = _font_file()
         self._bold_font = _font_file(bold=True)
         self._speed_top = 0.0
@@ -346,7 +356,12 @@ class PuffView:
         vp.mesh = pv.PolyData(points)
         for name in COLOR_BY:
             vp.mesh.point_data[name] = np.zeros(max(1, n), np.float32)
-        vp.actor = self.plotter.add_mesh(vp.mesh, scalars="collisions", point_size=self.point_size,
+        if self.cull_hidden:
+            vp.drawn = vp.mesh.copy()
+            vp.occlusion = Occlusion()
+        else:
+            vp.drawn = vp.mesh
+        vp.actor = self.plotter.add_mesh(vp.drawn, scalars="collisions", point_size=self.point_size,
                                          render_points_as_spheres=self.spheres, show_scalar_bar=False,
                                          lighting=True, ambient=0.35, diffuse=0.75, specular=0.2,
                                          reset_camera=False, name=f"puff-{index}")
@@ -718,7 +733,10 @@ class PuffView:
 
     # ------------------------------------------------------------------ output
     def render(self) -> None:
-        """Render the window now (the camera as :meth:`update` left it)."""
+        """Render the window now (the camera as :meth:`update` left it, or as the caller set it)."""
+        if self.cull_hidden:
+            for vp in self.views:
+                self._draw_visible(vp)
         if not self._rendered_once:
             # pyvista renders nothing before its first "show"/screenshot; this one keeps our camera (is_set)
             for vp in self.views:
@@ -726,6 +744,25 @@ class PuffView:
             self.plotter.screenshot(return_img=False)
             self._rendered_once = True
         self.plotter.render()
+
+    def _draw_visible(self, vp: _Viewport) -> None:
+        """Put into ``vp.drawn`` the particles of ``vp.mesh`` that can show a pixel under the current camera."""
+        ren = vp.renderer
+        cam = ren.GetActiveCamera()
+        m = cam.GetCompositeProjectionTransformMatrix(ren.GetTiledAspectRatio(), -1, 1)
+        matrix = np.array([[m.GetElement(r, c) for c in range(4)] for r in range(4)])
+        pts = vp.mesh.points
+        keep = vp.occlusion.visible(pts, matrix, ren.GetSize(), self.point_size)
+        drawn = vp.drawn
+        k = len(keep)
+        if drawn.n_points != k:
+            drawn.point_data.clear()
+            drawn.points = np.zeros((k, 3), np.float32)
+            drawn.verts = self._pv.CellArray.from_regular_cells(np.arange(k, dtype=np.int64).reshape(-1, 1))
+        drawn.points = pts[keep]
+        for name in COLOR_BY:
+            if name in vp.mesh.point_data:
+                drawn.point_data[name] = np.asarray(vp.mesh.point_data[name])[keep]
 
     def screenshot(self) -> np.ndarray:
         """Render and read back the window: (height, width, 3) uint8 RGB."""
