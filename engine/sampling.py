@@ -16,7 +16,8 @@ import numpy as np
 
 from .events import own_events_before
 from .jit import kernel
-from .layout import A, P_BALLISTIC, P_ORIGIN_Y, SPECIES, T0, T_EDDY, T_REFRESH, TAU, V0, X0, X_RELEASE
+from .layout import (A, COLLISIONS, DIAMETER, OMEGA, P_BALLISTIC, P_ORIGIN_Y, SPECIES, T0, T_EDDY, T_REFRESH,
+                     TAU, UF, V0, X0, X_RELEASE)
 from .motion import path_weights, weights_from_decay
 from .stats import NCHUNK, NQ, Q_DX, Q_DY, Q_DY2, Q_DZ, Q_N, Q_U2, Q_UX, Q_UY, Q_UY2, Q_UZ, Q_X2, Q_Y, Q_Y2
 
@@ -271,11 +272,19 @@ def take_samples(state, P, obs, buf, k, k_stop, t, dt, collisions):
 
 
 @kernel()
-def evaluate_all(F, P, t):
-    """Positions and velocities (N, 3) of every particle at time ``t`` (for snapshots)."""
+def evaluate_all(F, I, P, t):
+    """Every particle at time ``t``, for snapshots, in one pass over the state's rows (a column of the state table
+    read alone costs a pass of its own: at 100,000 particles the copies took 9 ms, the whole snapshot now 3-4):
+    positions and velocities (N, 3) on the trajectories, angular velocities (N, 3), collision counts (N,), fluid
+    velocities seen (N, 3), diameters (N,) and species (N,)."""
     n = F.shape[0]
     x = np.empty((n, 3))
     v = np.empty((n, 3))
+    omega = np.empty((n, 3))
+    uf = np.empty((n, 3))
+    diameter = np.empty(n)
+    count = np.empty(n, I.dtype)
+    species = np.empty(n, I.dtype)
     ballistic = P[P_BALLISTIC] != 0.0
     for i in range(n):
         wa, wb, wc, wd = path_weights(t - F[i, T0], F[i, TAU], ballistic)
@@ -284,4 +293,9 @@ def evaluate_all(F, P, t):
             v0 = F[i, V0 + c]
             x[i, c] = F[i, X0 + c] + wa * a + wb * v0
             v[i, c] = wc * a + wd * v0
-    return x, v
+            omega[i, c] = F[i, OMEGA + c]
+            uf[i, c] = F[i, UF + c]
+        diameter[i] = F[i, DIAMETER]
+        count[i] = I[i, COLLISIONS]
+        species[i] = I[i, SPECIES]
+    return x, v, omega, count, uf, diameter, species

@@ -26,7 +26,7 @@ import numpy as np
 from .ahead import begin_run
 from .events import start_particles
 from .independent import run_independent
-from .layout import COLLISIONS, DIAMETER, EDDIES, OMEGA, SPECIES, STAMP, UF, X0
+from .layout import DIAMETER, EDDIES, STAMP, X0
 from .params import Params
 from .sampling import Observations, evaluate_all, sample_buffers
 from .state import new_state, physics_from
@@ -227,11 +227,12 @@ class Simulation:
     def snapshot(self) -> Snapshot:
         """Read-only copies of the particles at the current time (positions unwrapped)."""
         F, I = self._state.F, self._state.I
-        x, v = evaluate_all(F, self._phys, self._time)
+        x, v, omega, count, uf, diameter, species = evaluate_all(F, I, self._phys, self._time)
         x += self._origin
-        return Snapshot(self._time, _readonly(x), _readonly(v), _readonly(F[:, OMEGA:OMEGA + 3]),
-                        _readonly(I[:, COLLISIONS]), _readonly(F[:, UF:UF + 3]), _readonly(F[:, DIAMETER]),
-                        _readonly(I[:, SPECIES]))
+        arrays = (x, v, omega, count, uf, diameter, species)
+        for a in arrays:
+            a.setflags(write=False)     # fresh arrays of this snapshot alone: read-only, not copied again
+        return Snapshot(self._time, *arrays)
 
     def statistics(self) -> Statistics:
         """The streaming statistics so far (read-only copies)."""

@@ -33,3 +33,34 @@ def test_counters_match_the_log_and_the_snapshot():
             assert c["eddies"] > sim.n_particles
         else:
             assert c["eddies"] == 0
+
+
+def test_snapshot_is_the_state_at_its_time_and_stays_so():
+    """Simulation.snapshot against the state table read column by column (engine/layout.py) and the trajectory
+    formula of engine/motion.py written out in numpy: the same numbers (positions to round-off, the rest exactly),
+    read-only, and unchanged when the run goes on."""
+    from engine.layout import A, COLLISIONS, DIAMETER, OMEGA, SPECIES, T0, TAU, UF, V0, X0
+
+    sim = _run(True)
+    F, I = sim._state.F, sim._state.I
+    snap = sim.snapshot()
+    s = (snap.time - F[:, T0])[:, None]
+    tau = F[:, TAU][:, None]
+    e = -np.expm1(-s / tau)
+    a, v0 = F[:, A:A + 3], F[:, V0:V0 + 3]
+    np.testing.assert_allclose(snap.position - sim._origin, F[:, X0:X0 + 3] + (s - tau * e) * a + tau * e * v0,
+                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(snap.velocity, e * a + (1 - e) * v0, rtol=1e-14, atol=1e-15)
+    for name, column in (("angular_velocity", F[:, OMEGA:OMEGA + 3]), ("collision_count", I[:, COLLISIONS]),
+                         ("fluid_velocity_seen", F[:, UF:UF + 3]), ("diameter", F[:, DIAMETER]),
+                         ("species", I[:, SPECIES])):
+        value = getattr(snap, name)
+        assert value.dtype == column.dtype and np.array_equal(value, column), name
+    assert snap.collision_count.sum() > 0
+    kept = {name: np.array(getattr(snap, name)) for name in snap._fields[1:]}
+    for name in kept:
+        assert not getattr(snap, name).flags.writeable, name
+    sim.advance(4e-3)
+    for name, value in kept.items():
+        assert np.array_equal(getattr(snap, name), value), f"{name} changed with the run"
+    assert not np.array_equal(sim.snapshot().position, snap.position)
