@@ -245,3 +245,16 @@ def test_nice_step():
         for target in (2, 4):
             expected = next(r for r in rounds if span / r <= target * (1 + 1e-9))
             assert nice_step(span, target) == pytest.approx(expected)
+
+
+def test_centre_and_spread_against_numpy():
+    """The camera's centre and spread (weighted sums) against numpy's mean and std, for a narrow puff far from the
+    origin, where <x²> - <x>² cancels most: 1e-8 of sigma is far below a pixel of any framing."""
+    from puffviz.render.view import centre_and_spread
+
+    rng = np.random.default_rng(5)
+    for scale, offset in ((0.01, (0.01, 4.3, -0.02)), (0.002, (0.0, 0.5, 0.0)), (1.0, (0.0, 0.0, 0.0))):
+        pos = rng.normal(0, scale, (50_000, 3)) * [1.0, 2.0, 0.5] + offset
+        centre, sigma = centre_and_spread(pos)
+        np.testing.assert_allclose(centre, pos.mean(axis=0), rtol=0, atol=1e-12 * (1 + np.abs(offset).max()))
+        np.testing.assert_allclose(sigma, pos.std(axis=0), rtol=1e-8)

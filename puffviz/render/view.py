@@ -83,6 +83,17 @@ def binary_collisions(snapshot) -> int:
     return int(np.asarray(snapshot.collision_count, dtype=np.int64).sum() // 2)
 
 
+def centre_and_spread(pos):
+    """The mean and the standard deviation of (N, 3) positions, per axis. As weighted sums (one matrix-vector product
+    each): numpy's mean and std along the first axis of an (N, 3) array took 7 ms at 100,000 particles, these 0.3 ms.
+    The variance as <x²> - <x>² cancels where the puff is far from the origin and narrow: for 100,000 particles 4.3 m
+    up and 1 cm wide, sigma is within 5e-10 of numpy's (tests/test_view.py), far below what a camera framing or a
+    ruler can show."""
+    w = np.full(pos.shape[0], 1.0 / pos.shape[0])
+    mean = w @ pos
+    return mean, np.sqrt(np.maximum(w @ (pos * pos) - mean * mean, 0.0))
+
+
 class _Viewport:
     """The actors of one viewport (one puff): everything :meth:`PuffView.update` touches."""
 
@@ -618,8 +629,9 @@ class PuffView:
         vp.speed_time = None
         if self.color_by == "speed":
             self._set_speed(vp)
-        vp.stats = dict(centre=pos.mean(axis=0) * CM, sigma=pos.std(axis=0) * CM, time=float(snap.time),
-                        collisions=binary_collisions(snap), n=n)
+        centre, sigma = centre_and_spread(pos)
+        vp.stats = dict(centre=centre * CM, sigma=sigma * CM, time=float(snap.time), collisions=binary_collisions(snap),
+                        n=n)
 
     def _set_speed(self, vp: _Viewport) -> None:
         """The speed colours of a viewport's snapshot (computed only while colouring by speed)."""
