@@ -6,7 +6,9 @@ Two references that are not the culling code:
   at one of their pixels, ties included;
 - the renderer itself: the picture drawn from the culled points must be the picture drawn from all of them, pixel
   for pixel (the margins exist so that the renderer's own rounding of positions and depths cannot make a dropped
-  point show), while far fewer points are drawn.
+  point show), while far fewer points are drawn. Three such cases came from a review that searched for differences:
+  a point whose centre lies just outside the viewport (the renderer clips it whole, so it hides nothing), a puff far
+  from the origin (the renderer's single precision), and cameras that VTK frames from the drawn bounds.
 """
 
 import numpy as np
@@ -16,9 +18,14 @@ from puffviz.render.occlusion import visible_points, window_coordinates
 
 
 def brute_force_visible(x, y, z, side, width, height):
+    """The renderer's rule: a point whose centre lies in the viewport paints its square (clipped to the viewport) at
+    its depth; one whose centre lies outside paints nothing."""
     nearest = np.full((height, width), np.inf)
     squares = []
     for xi, yi, zi in zip(x, y, z):
+        if not (0 <= xi < width and 0 <= yi < height):
+            squares.append(([], []))
+            continue
         c0 = int(np.floor(xi + 0.5 - side / 2))
         r0 = int(np.floor(yi + 0.5 - side / 2))
         cols = [c for c in range(c0, c0 + side) if 0 <= c < width]
@@ -105,7 +112,7 @@ def test_culled_picture_is_the_full_picture(compare):
             assert differ.sum() == 0, f"azimuth {azimuth}, zoom {zoom}: {differ.sum()} pixels differ"
             for vp in culled.views:
                 assert vp.mesh.n_points == n
-                assert vp.drawn.n_points < 0.7 * n, vp.drawn.n_points
+                assert vp.drawn.n_cells < 0.7 * n, vp.drawn.n_cells
         # a camera moved without an update is culled for anew at the next render
         for view in (full, culled):
             view.plotter.camera.Azimuth(90.0)
@@ -119,4 +126,85 @@ def test_spheres_are_not_culled():
         assert not view.cull_hidden
         pos = np.random.default_rng(0).normal(0, 0.004, (500, 3)) + [0, 0.5, 0]
         view.update(_Snap(pos)).screenshot()
-        assert view.views[0].drawn is view.views[0].mesh and view.views[0].drawn.n_points == 500
+        assert view.views[0].drawn is view.views[0].mesh and view.views[0].drawn.n_cells == 500
+
+
+def _pair(**kw):
+    from puffviz.render.view import PuffView
+    base = dict(title="", grid_mesh=0.0254, stations=(20,), spheres=False)
+    base.update(kw)
+    return PuffView(cull_hidden=False, **base), PuffView(cull_hidden=True, **base)
+
+
+def test_a_point_clipped_at_the_edge_hides_nothing():
+    """A point whose centre is half a pixel above the top edge: the renderer draws none of it, so the point behind it,
+    whose square it would cover, shows (found in review: it was culled)."""
+    from puffviz.units import CM
+
+    width, height, side = 200, 120, 5
+    full, culled = _pair(size=(width, height), point_size=side, follow=False, show_axes=False, show_gauge=False,
+                         stations=())
+
+    def camera(v):
+        cam = v.plotter.camera
+        cam.SetPosition(0, 50, 10)
+        cam.SetFocalPoint(0, 50, 0)
+        cam.SetViewUp(0, 1, 0)
+        cam.SetViewAngle(30)
+        v.views[0].renderer.ResetCameraClippingRange(-5, 5, 45, 55, -5, 5)
+
+    def world(v, wx, wy, wz):
+        ren = v.views[0].renderer
+        m = ren.GetActiveCamera().GetCompositeProjectionTransformMatrix(ren.GetTiledAspectRatio(), -1, 1)
+        matrix = np.array([[m.GetElement(r, c) for c in range(4)] for r in range(4)])
+        p = np.linalg.solve(matrix, [2 * wx / width - 1, 2 * wy / height - 1, 2 * wz - 1, 1.0])
+        return p[:3] / p[3] / CM
+
+    pictures = []
+    with full, culled:
+        for v in (full, culled):
+            camera(v)
+            # in front, centre outside; in front, inside; behind, under both squares
+            pos = np.array([world(v, 100.5, height + 0.5, 0.5), world(v, 100.5, height - 3.5, 0.5),
+                            world(v, 100.5, height - 0.5, 0.6)])
+            snap = _Snap(pos)
+            snap.collision_count = np.array([1, 1, 5])
+            v.update(snap)
+            camera(v)
+            pictures.append(v.screenshot())
+        assert np.array_equal(pictures[0], pictures[1])
+        assert 2 in set(np.asarray(culled.views[0].drawn.verts).reshape(-1, 2)[:, 1])
+
+
+def test_a_small_puff_far_up_gives_the_same_picture_from_its_first_frame():
+    """20,000 particles 4.3 m up (the last station) in a puff 0.5 mm wide: positions of about 430 cm in single
+    precision would be rounded to a third of a pixel; the view asks VTK to shift them to the puff first."""
+    pos = np.array([0.0, 4.3, 0.0]) + np.random.default_rng(3).normal(0, 0.0005, (20_000, 3))
+    full, culled = _pair(size=(480, 270), point_size=3)
+    with full, culled:
+        for k in range(2):
+            pictures = [v.update(_Snap(pos + k * 1e-5)).screenshot() for v in (full, culled)]
+            differ = int(np.any(pictures[0] != pictures[1], axis=2).sum())
+            assert differ == 0, f"frame {k}: {differ} pixels differ"
+        assert culled.views[0].drawn.n_cells < 0.5 * len(pos)
+
+
+def test_cameras_framed_from_the_bounds_are_the_same():
+    """follow=False and VTK's own framing (reset_camera, view_isometric, zoom, and clipping ranges from the props'
+    bounds): the drawn vertices' bounds are the whole puff's, so both views get the same camera."""
+    pos = np.array([0.0, 0.5, 0.0]) + np.random.default_rng(11).normal(0, 0.004, (20_000, 3))
+    full, culled = _pair(size=(480, 270), point_size=3, follow=False, show_axes=False, show_stations=False,
+                         show_gauge=False)
+    with full, culled:
+        for frame in (lambda p: p.reset_camera(), lambda p: p.view_isometric(), lambda p: p.camera.zoom(1.5),
+                      lambda p: p.camera.Azimuth(150)):
+            pictures = []
+            for v in (full, culled):
+                v.update(_Snap(pos))
+                frame(v.plotter)
+                v.views[0].renderer.ResetCameraClippingRange()
+                pictures.append(v.screenshot())
+            np.testing.assert_allclose(culled.plotter.camera.GetPosition(), full.plotter.camera.GetPosition(),
+                                       rtol=1e-12)
+            assert np.array_equal(pictures[0], pictures[1])
+            assert culled.views[0].drawn.n_cells < 0.5 * len(pos)

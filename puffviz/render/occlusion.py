@@ -22,8 +22,13 @@ strictly nearer points changes nothing when it is left out. This module finds th
 So the culled picture is the same picture: in the tests, pixel for pixel, with margins of 0.01 pixel and 1e-6. (With
 0.001 pixel, 3 to 12 of the 590,000 pixels of a 100,000-particle copper frame differed; with none, the tests fail.)
 
-Points behind the camera or outside the depth range are kept (the renderer clips them itself); points whose every
-pixel lies outside the viewport are left out (the renderer would clip them too).
+Points behind the camera or outside the depth range are kept (the renderer clips them itself). The renderer clips
+a point whole where its centre lies outside the viewport, whatever part of its square lies inside: such a point is
+left out and hides nothing, and one within ``SHIFT`` of the edge is kept and hides nothing.
+
+The projection here is in double precision, the renderer's in single precision on coordinates shifted and scaled
+to the data's bounds (``PuffView`` asks VTK for that always, not only where VTK guesses it is needed): a puff 4.3 m
+up and 0.5 mm wide would otherwise be drawn at positions rounded to a third of a pixel, far beyond ``SHIFT``.
 
 Shaded spheres (``spheres=True``) are not culled this way: a sphere impostor leaves the corners of its square and
 varies its depth over it, so a point behind it may show at a corner.
@@ -66,6 +71,8 @@ def visible_points(x, y, z, side, width, height, shift, depth_slack, keep):
         zi = z[i]
         if not (zi >= 0.0 and zi <= 1.0):
             continue
+        if not (shift <= x[i] <= width - shift and shift <= y[i] <= height - shift):
+            continue      # its centre is outside the viewport, or may be: the renderer may clip it whole
         u = x[i] + half
         v = y[i] + half
         a = math.floor(u)
@@ -74,8 +81,6 @@ def visible_points(x, y, z, side, width, height, shift, depth_slack, keep):
             continue
         a = int(a)
         b = int(b)
-        if a <= -side or a >= width or b <= -side or b >= height:
-            continue      # wholly outside the viewport: the renderer draws nothing of it
         ax[i] = a
         ay[i] = b
         regular[i] = True
@@ -141,6 +146,8 @@ def visible_points(x, y, z, side, width, height, shift, depth_slack, keep):
             shows = anchor[ay[i] - y_lo, ax[i] - x_lo] >= z32 - depth_slack
         elif not (zi >= 0.0 and zi <= 1.0):
             shows = True
+        elif x[i] < -shift or x[i] > width + shift or y[i] < -shift or y[i] > height + shift:
+            shows = False     # its centre is outside the viewport: the renderer clips it whole
         else:
             # near a change of anchor: every pixel of the squares it may cover, within the viewport
             u = x[i] + half
@@ -189,6 +196,19 @@ def window_coordinates(points, matrix, width, height):
     return x, y, z
 
 
+@numba.njit(cache=True, nogil=True)
+def extreme_points(points):
+    """Indices of the points with the smallest and the largest coordinate along each axis (6, some may repeat)."""
+    out = np.zeros(6, np.int64)
+    for i in range(1, points.shape[0]):
+        for c in range(3):
+            if points[i, c] < points[out[2 * c], c]:
+                out[2 * c] = i
+            if points[i, c] > points[out[2 * c + 1], c]:
+                out[2 * c + 1] = i
+    return out
+
+
 class Occlusion:
     """The scratch of :func:`visible_points` for one viewport, kept between frames."""
 
@@ -197,17 +217,24 @@ class Occlusion:
 
     def visible(self, points, matrix, size, side) -> np.ndarray:
         """Indices of ``points`` (N, 3) that may show a pixel in a viewport of ``size`` pixels under ``matrix``
-        (see :func:`window_coordinates`), for points of ``side`` pixels; ascending, so the drawing order is kept."""
+        (see :func:`window_coordinates`), for points of ``side`` pixels; ascending, so the drawing order is kept.
+
+        The points at the puff's extremes along each axis are kept too, shown or not (a hidden point drawn changes
+        no pixel): the bounds of what is drawn, which VTK's camera resets and clipping ranges read, are then the
+        whole puff's."""
         width, height = int(size[0]), int(size[1])
+        points = np.asarray(points)
         n = len(points)
+        if n == 0:
+            return np.zeros(0, np.int64)
         if self._keep.shape[0] < n:
             self._keep = np.empty(n, np.int64)
-        x, y, z = window_coordinates(np.asarray(points), np.asarray(matrix, dtype=np.float64), width, height)
+        x, y, z = window_coordinates(points, np.asarray(matrix, dtype=np.float64), width, height)
         m = visible_points(x, y, z, int(side), width, height, SHIFT, DEPTH_SLACK, self._keep)
-        return self._keep[:m].copy()
+        return np.union1d(self._keep[:m], extreme_points(points))
 
 
 def warm() -> None:
-    """Compile (or load from numba's cache) both kernels, on one point: a first start does this in the background
+    """Compile (or load from numba's cache) the kernels, on one point: a first start does this in the background
     (puffviz/app/warmup.py), so that the first large puff's picture does not wait for it."""
     Occlusion().visible(np.zeros((1, 3), np.float32), np.eye(4), (8, 8), 3)

@@ -242,8 +242,8 @@ class PuffView:
         about two thirds as much per particle on a software renderer (the app uses them for very large puffs).
     cull_hidden : with flat points of a whole number of pixels, hand the renderer only the points that can show a
         pixel under the current camera (:mod:`.occlusion`: the same picture, pixel for pixel; of 100,000 copper
-        particles about 15,000 show). False, or spheres: every particle is drawn. ``views[k].mesh`` always holds
-        every particle; ``views[k].drawn`` what was drawn last.
+        particles about 15,000 show). False, or spheres: every particle is drawn. ``views[k].mesh`` holds every
+        particle; ``views[k].drawn`` shares its points and draws those that showed at the last render.
     """
 
     def __init__(self, scene=None, *, title: str | None = None, grid_mesh: float | None = None,
@@ -376,6 +376,7 @@ class PuffView:
                                          render_points_as_spheres=self.spheres, show_scalar_bar=False,
                                          lighting=True, ambient=0.35, diffuse=0.75, specular=0.2,
                                          reset_camera=False, name=f"puff-{index}")
+
         # stations: a translucent horizontal unit square at y, scaled and moved laterally with the puff
         if self.show_stations:
             for k, s in enumerate(self.stations):
@@ -632,6 +633,8 @@ class PuffView:
         centre, sigma = centre_and_spread(pos)
         vp.stats = dict(centre=centre * CM, sigma=sigma * CM, time=float(snap.time), collisions=binary_collisions(snap),
                         n=n)
+        if self.cull_hidden:
+            self._share_points(vp)      # the whole puff until the next render culls it (its bounds at once)
 
     def _set_speed(self, vp: _Viewport) -> None:
         """The speed colours of a viewport's snapshot (computed only while colouring by speed)."""
@@ -754,27 +757,37 @@ class PuffView:
             for vp in self.views:
                 vp.renderer.camera.is_set = True
             self.plotter.screenshot(return_img=False)
+            # the points in single precision relative to the puff, wherever it is (VTK's own choice left a puff
+            # 4.3 m up and 0.5 mm wide unshifted, at positions rounded to a third of a pixel); the mapper that
+            # draws them exists from the first render on, and the render below uses it
+            for vp in self.views:
+                inner = vp.actor.GetMapper().GetPolyDataMapper()
+                if inner is not None:
+                    inner.SetVBOShiftScaleMethod(inner.ALWAYS_AUTO_SHIFT_SCALE)
+                    vp.mesh.GetPoints().GetData().Modified()     # its buffers are built again, shifted
             self._rendered_once = True
         self.plotter.render()
 
     def _draw_visible(self, vp: _Viewport) -> None:
-        """Put into ``vp.drawn`` the particles of ``vp.mesh`` that can show a pixel under the current camera."""
+        """Make ``vp.drawn`` draw the particles of ``vp.mesh`` that can show a pixel under the current camera: it
+        shares the mesh's points and colour arrays, and its vertices are those particles. (So its bounds are the
+        whole puff's, as VTK's camera and clipping-range resets and the single-precision shift need.)"""
         ren = vp.renderer
         cam = ren.GetActiveCamera()
         m = cam.GetCompositeProjectionTransformMatrix(ren.GetTiledAspectRatio(), -1, 1)
         matrix = np.array([[m.GetElement(r, c) for c in range(4)] for r in range(4)])
-        pts = vp.mesh.points
-        keep = vp.occlusion.visible(pts, matrix, ren.GetSize(), self.point_size)
+        keep = vp.occlusion.visible(vp.mesh.points, matrix, ren.GetSize(), self.point_size)
+        self._share_points(vp, keep)
+
+    def _share_points(self, vp: _Viewport, vertices=None) -> None:
+        """``vp.drawn`` takes the mesh's points and colour arrays (shared, not copied), drawing ``vertices`` (indices;
+        None: every particle)."""
         drawn = vp.drawn
-        k = len(keep)
-        if drawn.n_points != k:
-            drawn.point_data.clear()
-            drawn.points = np.zeros((k, 3), np.float32)
-            drawn.verts = self._pv.CellArray.from_regular_cells(np.arange(k, dtype=np.int64).reshape(-1, 1))
-        drawn.points = pts[keep]
-        for name in COLOR_BY:
-            if name in vp.mesh.point_data:
-                drawn.point_data[name] = np.asarray(vp.mesh.point_data[name])[keep]
+        drawn.SetPoints(vp.mesh.GetPoints())
+        drawn.GetPointData().ShallowCopy(vp.mesh.GetPointData())
+        if vertices is None:
+            vertices = np.arange(vp.mesh.n_points, dtype=np.int64)
+        drawn.verts = self._pv.CellArray.from_regular_cells(vertices.reshape(-1, 1))
 
     def screenshot(self) -> np.ndarray:
         """Render and read back the window: (height, width, 3) uint8 RGB."""
