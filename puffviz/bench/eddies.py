@@ -4,8 +4,10 @@
 seed: the median wall time of the advance over the repeats (and its range), the events of each run (eddies met,
 own events, collisions, contact predictions), and coherent eddies once more with 0.5 ms collision blocks. The
 order of the runs is reversed every other repeat (A B C, C B A, ...), so that a machine that slows down or speeds
-up over the section weighs on both models alike, and the ratio is given both of the medians and as the median of
-each repeat's own ratio. Coherent eddies give neighbours the same fluid velocity: half the collisions, but more
+up over the section weighs on both models alike. The figure that answers "is coherent slower?" is the median of
+each repeat's own ratio (coherent over the independent run beside it), with the number of repeats in which coherent
+was the faster: this machine's speed drifts by up to 2x within minutes, which moves the two medians apart at random
+but each repeat's two neighbouring runs together. The ratio of the two medians is given too. Coherent eddies give neighbours the same fluid velocity: half the collisions, but more
 eddy changes (a particle changes eddy at each cell it leaves, and each change of path searches for the next exit
 before the path's next drag refresh). Neighbours in one cell drift together, so the puff stays dense and its blocks
 hold more candidate pairs; the relative bounds of pairs that share a fluid velocity (engine/contact.py,
@@ -47,7 +49,7 @@ def section_eddies(cfg) -> SectionResult:
     if cfg.quick:
         base = base.with_changes(particles=1000)
     t_end = 0.05 if cfg.quick else base.end_time()
-    repeats = 1 if cfg.quick else 7
+    repeats = 1 if cfg.quick else 9
     models = ("independent", "coherent", f"coherent, {COHERENT_BLOCK * 1e3:g} ms blocks")
     changes = {models[0]: dict(eddy_model="independent"), models[1]: dict(eddy_model="coherent"),
                models[2]: dict(eddy_model="coherent", collision_block=COHERENT_BLOCK)}
@@ -67,7 +69,9 @@ def section_eddies(cfg) -> SectionResult:
             + [f"{counts[m][k]:,}" for k in ("collisions", "eddies", "own_events", "predictions")] for m in models]
     ratio = st["coherent"]["median"] / st["independent"]["median"]
     ratio2 = st[models[2]]["median"] / st["independent"]["median"]
-    paired = stats([c / i for c, i in zip(times["coherent"], times["independent"])])
+    per_repeat = [c / i for c, i in zip(times["coherent"], times["independent"])]
+    paired = stats(per_repeat)
+    faster = sum(r < 1.0 for r in per_repeat)
     md = (f"Copper, {base.release.count:,} particles, collisions on, to t = {t_end:.3f} s, the same seed; "
           f"{repeats} repeat(s) of each, alternating (the order reversed every other repeat); medians (range). "
           f"The last row: coherent eddies with "
@@ -75,14 +79,17 @@ def section_eddies(cfg) -> SectionResult:
           f"{base.params.collision_block * 1e3:g} ms), a speed setting: the same collisions and eddies.\n\n"
           + table(["eddies", "advance wall (s)", "collisions", "eddies met", "own events", "contact predictions"],
                   rows)
-          + f"\n\nCoherent / independent wall time: {ratio:.2f} (default blocks), {ratio2:.2f} "
-            f"({COHERENT_BLOCK * 1e3:g} ms blocks). The median of each repeat's own ratio (default blocks): "
-            f"{paired['median']:.2f} ({paired['min']:.2f}..{paired['max']:.2f}).\n")
-    summary = [["copper with collisions: coherent / independent eddies, wall time",
-                f"{ratio:.2f} ({st['coherent']['median']:.2f} s / {st['independent']['median']:.2f} s); "
-                f"per repeat {paired['median']:.2f} ({paired['min']:.2f}..{paired['max']:.2f})"]]
+          + f"\n\nCoherent / independent wall time, the median of each repeat's own ratio (default blocks): "
+            f"**{paired['median']:.2f}** ({paired['min']:.2f}..{paired['max']:.2f}); coherent was the faster in "
+            f"{faster} of {repeats} repeats (target: no slower, a median ratio of at most 1). The ratio of the "
+            f"medians: {ratio:.2f} (default blocks), {ratio2:.2f} ({COHERENT_BLOCK * 1e3:g} ms blocks).\n")
+    summary = [["copper with collisions: coherent / independent eddies, wall time (target <= 1)",
+                f"per repeat {paired['median']:.2f} ({paired['min']:.2f}..{paired['max']:.2f}), coherent faster in "
+                f"{faster} of {repeats}; ratio of medians {ratio:.2f} "
+                f"({st['coherent']['median']:.2f} s / {st['independent']['median']:.2f} s)"]]
     return SectionResult("eddies", "Independent and coherent eddies: speed (copper, collisions)", md,
-                         data={"t_end_s": t_end, "times": st, "paired_ratio": paired, "counts": counts},
+                         data={"t_end_s": t_end, "times": st, "paired_ratio": paired, "coherent_faster": faster,
+                               "counts": counts},
                          summary=summary)
 
 
