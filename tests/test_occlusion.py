@@ -14,7 +14,7 @@ Two references that are not the culling code:
 import numpy as np
 import pytest
 
-from puffviz.render.occlusion import visible_points, window_coordinates
+from puffviz.render.occlusion import merged, visible_points, window_coordinates
 
 
 def brute_force_visible(x, y, z, side, width, height):
@@ -65,6 +65,21 @@ def test_kernel_margins_keep_more_and_never_fewer():
     z[5:10] = 1.5
     kept = set(keep[:visible_points(x, y, z, 3, width, height, 0.01, 1e-6, keep)])
     assert set(range(10)) <= kept
+
+
+def test_merged_is_numpys_union():
+    """The kept points with the puff's extremes among them: against numpy's union1d (ascending, distinct), for
+    extremes before, among, after and equal to the kept ones, repeated, and with nothing kept."""
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        n = int(rng.integers(0, 40))
+        kept = np.sort(rng.choice(60, size=n, replace=False)).astype(np.int64)
+        buffer = np.concatenate([kept, rng.integers(0, 60, 7)])    # the kernel's scratch: junk after the count
+        extremes = rng.integers(0, 60, 6).astype(np.int64)
+        if trial % 5 == 0 and n:
+            extremes[:3] = kept[0]                                  # repeats that are kept points too
+        got = merged(buffer, n, extremes)
+        assert np.array_equal(got, np.union1d(kept, extremes)), (kept, extremes, got)
 
 
 def test_window_coordinates_are_the_projection():

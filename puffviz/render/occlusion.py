@@ -197,6 +197,31 @@ def window_coordinates(points, matrix, width, height):
 
 
 @numba.njit(cache=True, nogil=True)
+def merged(sorted_indices, count, extra):
+    """The first ``count`` of ``sorted_indices`` (ascending, distinct) with the indices of ``extra`` (a few, in any
+    order, repeats allowed) among them: ascending and distinct, as numpy's union1d gives them, in one pass."""
+    extra = np.sort(extra)
+    out = np.empty(count + extra.shape[0], np.int64)
+    m = 0
+    k = 0
+    for q in range(count):
+        v = sorted_indices[q]
+        while k < extra.shape[0] and extra[k] <= v:
+            if extra[k] < v and (m == 0 or out[m - 1] != extra[k]):
+                out[m] = extra[k]
+                m += 1
+            k += 1
+        out[m] = v
+        m += 1
+    while k < extra.shape[0]:
+        if m == 0 or out[m - 1] != extra[k]:
+            out[m] = extra[k]
+            m += 1
+        k += 1
+    return out[:m]
+
+
+@numba.njit(cache=True, nogil=True)
 def extreme_points(points):
     """Indices of the points with the smallest and the largest coordinate along each axis (6, some may repeat)."""
     out = np.zeros(6, np.int64)
@@ -231,7 +256,7 @@ class Occlusion:
             self._keep = np.empty(n, np.int64)
         x, y, z = window_coordinates(points, np.asarray(matrix, dtype=np.float64), width, height)
         m = visible_points(x, y, z, int(side), width, height, SHIFT, DEPTH_SLACK, self._keep)
-        return np.union1d(self._keep[:m], extreme_points(points))
+        return merged(self._keep, m, extreme_points(points))
 
 
 def warm() -> None:
