@@ -3,6 +3,12 @@
 The picture travels as bytes (a JPEG in a binary websocket frame, not base64 text inside the JSON message), and
 what it shows (frame number, simulated time, status, camera, ...) travels with it and is written on the image
 element as ``data-`` attributes, so the two always agree.
+
+The page shows the picture at its own size (centred) where it has the room, and shrinks it where it has not. So the
+browser puts the renderer's pixels on the screen as they are, with no resampling: sharper, and cheaper. Headless
+Chromium without a GPU rasters every picture in software; stretched from 1024 to the 1171 pixels of a 1600-pixel
+window, a 100,000-particle view ran at 10.1-11.4 pictures a second against 12.8-13.9 at its own size, with the
+browser using 0.77 of a core against 0.74 (two alternated pairs of pages on one server).
 """
 
 from __future__ import annotations
@@ -31,7 +37,10 @@ export function render({ model }) {
   const img = document.createElement('img');
   img.alt = '3-D view of the puff (drag to orbit, wheel to zoom)';
   img.draggable = false;
-  img.style.cssText = 'width: 100%; height: auto; display: block; cursor: grab; touch-action: none;';
+  // at its own size where the page has room (one pixel of the picture on one pixel of the screen), smaller where
+  // it has not: see the module docstring
+  img.style.cssText = 'width: auto; max-width: 100%; height: auto; display: block; margin: 0 auto; cursor: grab; '
+    + 'touch-action: none;';
   let url = null;
   const show = () => {
     if (!model.jpeg) { return; }

@@ -11,7 +11,13 @@ the rest of the time:
 - at full speed (the speed control at its top) the worker advances without pause, in slices of about
   :data:`SLICE_WALL` seconds of wall time (the engine may hold the GIL while it advances; short slices let the
   drawing thread and the page's event loop in between);
-- slower (slow motion), simulated time follows wall time at the chosen rate and the picture rate stays the same.
+- slower (slow motion), simulated time follows wall time at the chosen rate and the picture rate stays the same;
+- a large puff (drawn as flat points, above :data:`LARGE_PUFF` particles) puts its pictures first: while they come at
+  less than :data:`LARGE_VIEW_RATE` a second, its engine waits whenever a picture is being drawn. On two cores the
+  engine, the drawing and the browser compete: a 100,000-particle view showed 12.0-14.4 pictures a second with an
+  engine that never waits and 15.0-15.9 with one that does, while the simulation went on at 7-16 simulated ms a
+  second instead of 13-20 (three alternated pairs of servers, headless Chromium on the same machine). Below that
+  size the simulation's pace is what a class watches, and the engine does not wait.
 
 The page (:mod:`.puffapp`) talks to the worker only through its public methods, which set values under a lock and wake
 the thread, and :meth:`PuffWorker.take`, which hands over the latest frame (older ones are dropped, never queued). A
@@ -49,7 +55,7 @@ MIN_SLICE_WALL = 0.004         # s: never shorter (the drawing thread then waits
 MIN_STEP = 1e-6                # s: the smallest simulated step of a slice
 SLOW_CATCH_UP = 0.25           # s of wall time that slow motion may catch up after a late loop
 MAX_SPEED = 1000.0             # ms/s: the speed control's top, which means "as fast as the engine runs"
-VIEW_SIZE = (1024, 576)        # pixels of the 3-D picture (16:9; the page scales it to the width it has)
+VIEW_SIZE = (1024, 576)        # pixels of the 3-D picture (16:9; the page shows it at this size where it can)
 JPEG_QUALITY = 80
 DEFAULT_SCENE = "copper"
 # the pairs compare offers (left, right): any two of puffviz.observe.COMPARE_SETS, the paper's pair first
@@ -59,6 +65,7 @@ ENGINE_THREADS = 1             # engine threads per session (numba's count for t
 WARM_PARTICLES = 50            # the throwaway picture of warm_drawing: particles and pixels
 WARM_SIZE = (64, 48)
 LARGE_PUFF = 40_000            # particles per puff above which they are drawn as flat points (cheaper than spheres)
+LARGE_VIEW_RATE = 16.0         # pictures a second below which such a puff's engine waits while a picture is drawn
 
 _WORKERS = weakref.WeakSet()
 _WARM_LOCK = threading.Lock()
@@ -371,6 +378,8 @@ class PuffWorker:
                 return      # failed: the error's frame is the page's next (a picture now would replace it)
             self._redraw = True
         if running and not self._finished:
+            if self.canvas.busy and self._pictures_first():
+                self.canvas.free.wait(FRAME_PERIOD)     # the cores are the picture's until it is drawn
             if not self._run_slice(speed):
                 return
             due = self._redraw or self._finished or time.perf_counter() - self._last_publish >= FRAME_PERIOD * 0.95
@@ -383,6 +392,16 @@ class PuffWorker:
             self._redraw = False
             self._publish(view_cfg)
         self._wake.wait(0.5)
+
+    def _pictures_first(self) -> bool:
+        """Whether the engine waits while a picture is drawn: a puff drawn as flat points (above LARGE_PUFF) whose
+        pictures came at less than LARGE_VIEW_RATE a second over the last RATE_WINDOW (module docstring)."""
+        if self.scene is None or self.scene.release.count <= LARGE_PUFF:
+            return False
+        h = self._history
+        if len(h) < 4:
+            return False
+        return (len(h) - 1) / max(h[-1][0] - h[0][0], 1e-9) < LARGE_VIEW_RATE
 
     # -------------------------------------------------------------- simulating
     def _run_slice(self, speed: float) -> bool:

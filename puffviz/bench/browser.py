@@ -3,7 +3,12 @@ probe that records, with the page's own clock, what the page shows.
 
 The probe records every change of the 3-D picture (a new JPEG in the image), every change of what the picture says
 it shows (its data- attributes: the frame's number, simulated time, status, camera and colour; the probe's
-"readouts") and of the plotted time series (the last time in its Bokeh data source). The ``app`` bench section (:mod:`.app`) and the browser tests use these pieces.
+"readouts") and of the plotted time series (the last time in its Bokeh data source). The ``app`` bench section
+(:mod:`.app`) and the browser tests use these pieces.
+
+The probe is part of what it measures (it runs in the page it times), so it does little: the picture's changes are
+recorded by a MutationObserver as they happen, and the plots' data are looked at every 20 ms (their times are
+within 20 ms). It had polled everything every 5 ms.
 """
 
 from __future__ import annotations
@@ -163,35 +168,49 @@ PROBE_JS = r"""
   for (const type of ['pointerdown', 'keydown', 'click']) {
     document.addEventListener(type, () => P.input.push([type, performance.now()]), true);
   }
-  let lastSrc = null, lastSeq = null, lastPlot = null;
-  const tick = () => {
+  let lastSrc = null, lastSeq = null, lastPlot = null, source = null, watched = null, lookups = 0;
+  // the picture: recorded when its attributes change (an observer, called at once), not by polling
+  const record = () => {
+    const img = P.els.img;
+    if (!img) return;
     const now = performance.now();
+    const src = img.getAttribute('src') || '';
+    if (src !== lastSrc) { lastSrc = src; P.img.push(now); }
+    const ro = img.dataset;
+    if (ro.seq !== undefined && ro.seq !== lastSeq) {
+      lastSeq = ro.seq;
+      P.ro.push([now, Number(ro.seq), Number(ro.run), Number(ro.t), ro.status, Number(ro.azimuth), ro.colorBy,
+                 ro.labels, ro.collisions]);
+    }
+  };
+  const observer = new MutationObserver(record);
+  // the image element (found again if the page replaced it) and the plots' data source, every 20 ms
+  const tick = () => {
     let img = P.els.img;
     if (!img || !img.isConnected) {
       const host = P.find('view', '.puff-view3d');
       img = P.els.img = host ? (deepFind(host.shadowRoot || host, 'img') || deepFind(host, 'img')) : null;
     }
-    if (img) {
-      const src = img.getAttribute('src') || '';
-      if (src !== lastSrc) { lastSrc = src; P.img.push(now); }
-      const ro = img.dataset;
-      if (ro.seq !== undefined && ro.seq !== lastSeq) {
-        lastSeq = ro.seq;
-        P.ro.push([now, Number(ro.seq), Number(ro.run), Number(ro.t), ro.status, Number(ro.azimuth), ro.colorBy,
-                   ro.labels, ro.collisions]);
+    if (img !== watched) {
+      observer.disconnect();
+      watched = img;
+      if (img) { observer.observe(img, {attributes: true}); record(); }
+    }
+    // the source is looked up by name again every 240 ms (a new run may bring new figures), not at every tick:
+    // the lookup visits every model of the page
+    lookups += 1;
+    if (window.Bokeh && (source === null || lookups % 12 === 0)) {
+      source = null;
+      for (const doc of window.Bokeh.documents) {
+        try { source = doc.get_model_by_name('puff-timeseries'); } catch (e) { source = null; }
+        if (source) break;
       }
     }
     let tPlot = null;
-    if (window.Bokeh) {
-      for (const doc of window.Bokeh.documents) {
-        let src = null;
-        try { src = doc.get_model_by_name('puff-timeseries'); } catch (e) { src = null; }
-        if (src) { const t = src.data.t; tPlot = t && t.length ? Number(t[t.length - 1]) : -1; break; }
-      }
-    }
-    if (tPlot !== null && tPlot !== lastPlot) { lastPlot = tPlot; P.plot.push([now, tPlot]); }
+    if (source) { const t = source.data.t; tPlot = t && t.length ? Number(t[t.length - 1]) : -1; }
+    if (tPlot !== null && tPlot !== lastPlot) { lastPlot = tPlot; P.plot.push([performance.now(), tPlot]); }
   };
-  P.timer = setInterval(tick, 5);
+  P.timer = setInterval(tick, 20);
 }
 """
 
