@@ -12,12 +12,13 @@ the rest of the time:
   :data:`SLICE_WALL` seconds of wall time (the engine may hold the GIL while it advances; short slices let the
   drawing thread and the page's event loop in between);
 - slower (slow motion), simulated time follows wall time at the chosen rate and the picture rate stays the same;
-- a large puff (drawn as flat points, above :data:`LARGE_PUFF` particles) puts its pictures first: while they come at
-  less than :data:`LARGE_VIEW_RATE` a second, its engine waits whenever a picture is being drawn. On two cores the
-  engine, the drawing and the browser compete: a 100,000-particle view showed 12.0-14.4 pictures a second with an
-  engine that never waits and 15.0-15.9 with one that does, while the simulation went on at 7-16 simulated ms a
-  second instead of 13-20 (three alternated pairs of servers, headless Chromium on the same machine). Below that
-  size the simulation's pace is what a class watches, and the engine does not wait.
+- a large puff (drawn as flat points, above :data:`LARGE_PUFF` particles) puts its pictures first: its engine waits
+  whenever a picture is being drawn. On two cores the engine, the drawing and the browser compete: a
+  100,000-particle view showed 11.5-14.1 pictures a second with an engine that never waits and 17.4-18.0 with one
+  that does, at the price of the simulation's pace, 3-6 simulated ms a second instead of 12-22 (three alternated
+  pairs of servers, headless Chromium on the same machine; waiting only while the pictures came at less than 16 a
+  second gave 15.0-15.9, at 7-16 ms a second). Below that size the simulation's pace is what a class watches, and
+  the engine does not wait.
 
 The page (:mod:`.puffapp`) talks to the worker only through its public methods, which set values under a lock and wake
 the thread, and :meth:`PuffWorker.take`, which hands over the latest frame (older ones are dropped, never queued). A
@@ -65,7 +66,6 @@ ENGINE_THREADS = 1             # engine threads per session (numba's count for t
 WARM_PARTICLES = 50            # the throwaway picture of warm_drawing: particles and pixels
 WARM_SIZE = (64, 48)
 LARGE_PUFF = 40_000            # particles per puff above which they are drawn as flat points (cheaper than spheres)
-LARGE_VIEW_RATE = 16.0         # pictures a second below which such a puff's engine waits while a picture is drawn
 
 _WORKERS = weakref.WeakSet()
 _WARM_LOCK = threading.Lock()
@@ -394,14 +394,9 @@ class PuffWorker:
         self._wake.wait(0.5)
 
     def _pictures_first(self) -> bool:
-        """Whether the engine waits while a picture is drawn: a puff drawn as flat points (above LARGE_PUFF) whose
-        pictures came at less than LARGE_VIEW_RATE a second over the last RATE_WINDOW (module docstring)."""
-        if self.scene is None or self.scene.release.count <= LARGE_PUFF:
-            return False
-        h = self._history
-        if len(h) < 4:
-            return False
-        return (len(h) - 1) / max(h[-1][0] - h[0][0], 1e-9) < LARGE_VIEW_RATE
+        """Whether the engine waits while a picture is drawn: for a puff drawn as flat points (above LARGE_PUFF; see
+        the module docstring)."""
+        return self.scene is not None and self.scene.release.count > LARGE_PUFF
 
     # -------------------------------------------------------------- simulating
     def _run_slice(self, speed: float) -> bool:
