@@ -376,7 +376,6 @@ class PuffView:
                                          render_points_as_spheres=self.spheres, show_scalar_bar=False,
                                          lighting=True, ambient=0.35, diffuse=0.75, specular=0.2,
                                          reset_camera=False, name=f"puff-{index}")
-
         # stations: a translucent horizontal unit square at y, scaled and moved laterally with the puff
         if self.show_stations:
             for k, s in enumerate(self.stations):
@@ -770,8 +769,9 @@ class PuffView:
 
     def _draw_visible(self, vp: _Viewport) -> None:
         """Make ``vp.drawn`` draw the particles of ``vp.mesh`` that can show a pixel under the current camera: it
-        shares the mesh's points and colour arrays, and its vertices are those particles. (So its bounds are the
-        whole puff's, as VTK's camera and clipping-range resets and the single-precision shift need.)"""
+        shares the mesh's points and colour arrays (no copy, and the single-precision shift of the whole puff), and
+        its vertices are those particles with the puff's extremes on each axis, so that its bounds, which VTK's
+        camera and clipping-range resets read from the points its vertices use, are the whole puff's."""
         ren = vp.renderer
         cam = ren.GetActiveCamera()
         m = cam.GetCompositeProjectionTransformMatrix(ren.GetTiledAspectRatio(), -1, 1)
