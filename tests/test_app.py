@@ -6,11 +6,7 @@ does each time the worker says a frame is ready). Small puffs (300-800 particles
 """
 
 import ast
-import json
 import math
-import os
-import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
@@ -170,76 +166,6 @@ def test_waiting_for_the_compile_draws_the_release_once(make_app, monkeypatch):
     state["pending"] = False
     r = app.wait_for_frame(60, lambda f: f.progress is None and f.running and f.time > 0)
     assert r.jpeg is not None
-
-
-def test_the_free_and_collision_jobs_compile_each_kernel_for_one_signature(tmp_path):
-    """What makes the warm-up's two children safe side by side (puffviz.app.warmup: the collisions job's event loop
-    compiles while the free job does): numba's cache can confuse two signatures of one kernel that two processes save
-    at once, not one. So every engine kernel compiled for the free job's run and for the collisions job's has a
-    single signature. Counted on numba's own dispatchers in one fresh process with an empty cache and no compile
-    ahead (every kernel, the ones called only from other kernels included, is then compiled here and lists its
-    signature): the free run, then the collision run, as the children run them."""
-    script = r"""
-import importlib, json, pkgutil
-import numba
-import engine
-from puffviz.app.warmup import JOBS, warmup_scene
-for job in JOBS:
-    sim = warmup_scene(job).build()
-    sim.advance(0.003)
-many, n = {}, 0
-for info in pkgutil.iter_modules(engine.__path__):
-    mod = importlib.import_module("engine." + info.name)
-    for name, value in vars(mod).items():
-        if isinstance(value, numba.core.registry.CPUDispatcher) and value.py_func.__module__ == mod.__name__:
-            n += len(value.signatures) > 0
-            if len(value.signatures) > 1:
-                many[mod.__name__ + "." + name] = [str(s) for s in value.signatures]
-print(json.dumps([JOBS, sim.counters["collisions"] >= 0, n, many]))
-"""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PUFFVIZ_COMPILE_AHEAD="0")
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=900, env=env)
-    assert out.returncode == 0, out.stderr[-3000:]
-    jobs, _, compiled, many = json.loads(out.stdout.strip().splitlines()[-1])
-    assert jobs == ["free", "collisions"]
-    assert compiled > 60, f"only {compiled} engine kernels compiled: the cache was not empty"
-    assert many == {}, many
-
-
-def test_a_first_start_compiles_the_event_loop_beside_the_free_job(tmp_path, monkeypatch):
-    """Both warm-up jobs on an empty cache (a fresh machine): the collisions job has its event loop compiling in a
-    child process at once, while the free job runs, and compiles nothing else of its own until the free job is ready
-    (only the few random-key kernels of its run's first step, before its gate); then both end ready, and the event
-    loop is in the cache (its marker, engine/ahead.py). Compared against what the children report, polled every
-    0.05 s: the collisions job's count of kernels stands still at its gate for the whole free job."""
-    from engine.ahead import enabled
-    from puffviz.app import warmup
-
-    monkeypatch.setenv("PUFFVIZ_COMPILE_AHEAD", "1")      # off for the test session (conftest.py), on for a server
-    if not enabled():
-        pytest.skip("no compile ahead on a machine with one core")
-    warmup.reset()
-    try:
-        warmup.start(env={"NUMBA_CACHE_DIR": str(tmp_path)})
-        before_free, seen = set(), []
-        end = time.monotonic() + 600
-        while time.monotonic() < end:
-            st = warmup.status()
-            seen.append((st["free"]["state"], st["collisions"]["state"], st["collisions"]["ahead"]))
-            if st["free"]["state"] in ("starting", "compiling"):
-                before_free.add(st["collisions"]["compiled"])
-            if all(st[j]["state"] in ("ready", "failed") for j in warmup.JOBS):
-                break
-            time.sleep(0.05)
-        assert st["free"]["state"] == "ready" and st["collisions"]["state"] == "ready", (st, seen[-5:])
-        assert st["collisions"]["ahead"] == ["running"], st
-        assert max(before_free) <= 6, f"the collisions job compiled {max(before_free)} kernels before its gate"
-        assert any(f == "compiling" and a == ["running"] for f, _, a in seen), \
-            "the event loop did not compile while the free job did"
-        assert st["collisions"]["compiled"] > 10 and st["free"]["compiled"] > 15, st      # an empty cache: both compiled
-        assert list(tmp_path.glob("*/ahead-*.done")), "no marker of the event loop in the cache"
-    finally:
-        warmup.reset()
 
 
 def test_plots_equal_the_engine_statistics(make_app):

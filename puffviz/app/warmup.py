@@ -3,26 +3,16 @@
 On a fresh machine numba compiles the engine's kernels on first use (tens of seconds with collisions); later starts
 load them from numba's on-disk cache in a fraction of a second. :func:`start` (called when the server starts, by
 ``puffviz app`` and by ``apps/puff.py``) compiles them in child processes, so that the server's own thread keeps
-serving pages meanwhile (a compile in the server process would hold the GIL for long stretches): one for runs without
-collisions (the free job), one for runs with them.
-
-The collisions job needs every kernel of the free one, and loads them from the cache the free job has just written
-instead of compiling them again; side by side, the two compiled those shared kernels twice and took each other's core
-(on a fresh 2-core machine a page played after 26.8 s without collisions and 59.3 s with them; one after the other,
-18.3 s and 54.5 s). So its child starts with the free one, but only to take the first step of its run, which sets the
-event loop compiling in a process of its own (engine/ahead.py: close to half of the collision kernels), and then
-waits at its first compile until the free job has finished (:data:`GATE`), at the lowest priority (nice 19), which the
-event loop's process inherits: it compiles on what the free job, the server and the browser leave of the two cores.
-That is safe because every engine kernel that the two compile is compiled for one signature (numba's cache can
-confuse two signatures of one kernel saved at once, not one; a test compiles both runs cold in one process and counts
-the signatures). On a fresh 2-core machine, served and opened in Chromium, the default page (collisions on) played
-after 24.2-29.9 s (median 25.2) against 29.1-32.0 s (median 29.2) with the event loop's compile begun after the free
-job; a page without collisions after 11.3-12.0 s against 11.0-12.1 s (three and two alternated pairs). At nice 10 the
-event loop took enough from the free job to cost that page 2 s.
-
-Each child reports every kernel it compiles; :func:`status` gives the page what to show ("first start only": what is
-being waited for, how many kernels are done, how long it has taken), and :func:`wait` lets a session's worker wait
-for the kernels its run needs, after which building the run loads them from the cache.
+serving pages meanwhile (a compile in the server process would hold the GIL for long stretches): first one for runs
+without collisions, then one for runs with them. One after the other, because the second needs every kernel of the
+first (it loads them from the cache the first has just written instead of compiling them again), and the first is
+the shorter wait: side by side, the two compiled the shared kernels twice and took each other's core (on a fresh
+2-core machine a page played after 26.8 s without collisions and 59.3 s with them; one after the other, 18.3 s and
+54.5 s). The second, a first start with collisions, compiles the event loop in a process of its own meanwhile, on
+the other core (engine/ahead.py): its count of kernels then stands still for a while. Each child reports every
+kernel it compiles; :func:`status` gives the page what to show ("first start only": what is being waited for, how
+many kernels are done, how long it has taken), and :func:`wait` lets a session's worker wait for the kernels its run
+needs, after which building the run loads them from the cache.
 
 A child that fails (or cannot start) is reported as failed and the session builds its run itself, compiling in
 its own thread as before: slower, never wrong.
@@ -40,7 +30,6 @@ import time
 import weakref
 
 JOBS = ("free", "collisions")          # runs without collisions, runs with them
-GATE = "--after-free"                  # the collisions child's flag: wait at the first compile for a line on stdin
 JOB_TITLES = {"free": "runs without collisions", "collisions": "runs with collisions"}
 
 _LOCK = threading.Lock()
@@ -70,22 +59,11 @@ def start(jobs=JOBS, env: dict | None = None) -> None:
 
 
 def _run_children(jobs, extra_env: dict) -> None:
-    gate = None
-    if "free" in jobs and "collisions" in jobs:
-        # both: the collisions child starts at once, but only to set its event loop compiling in a process of its own
-        # (engine/ahead.py); it waits at its first compile until the free job has finished (see GATE)
-        gate = threading.Event()
-        threading.Thread(target=_run_child, args=("collisions", extra_env, gate), name="puffviz-warmup-collisions",
-                         daemon=True).start()
     for job in jobs:
-        if gate is not None and job == "collisions":
-            continue
         if _STOPPING.is_set():
             _finish(job, "not compiled: the server is stopping")
             continue
         _run_child(job, extra_env)
-        if job == "free" and gate is not None:
-            gate.set()
 
 
 def reset() -> None:
@@ -100,36 +78,18 @@ def reset() -> None:
     _STOPPING.clear()
 
 
-def _run_child(job: str, extra_env: dict, gate: threading.Event | None = None) -> None:
-    """Run the child of ``job`` to its end, recording what it reports. ``gate``: the child waits at its first compile
-    until the event is set (the free job has finished; see GATE)."""
+def _run_child(job: str, extra_env: dict) -> None:
     env = {**os.environ, **extra_env}
     env.setdefault("PYTHONUNBUFFERED", "1")
     try:
-        proc = subprocess.Popen([sys.executable, "-c", CHILD_SCRIPT, job] + ([GATE] if gate else []),
-                                stdin=subprocess.PIPE if gate else subprocess.DEVNULL, stdout=subprocess.PIPE,
+        proc = subprocess.Popen([sys.executable, "-c", CHILD_SCRIPT, job], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env=env)
     except OSError as err:
         _finish(job, f"could not start the compiling process: {err}")
         return
     with _LOCK:
         _PROCS[job] = proc
-        if gate is None:
-            _STATE[job]["state"] = "compiling"
-    if gate is not None:
-        def open_gate():
-            while not gate.wait(0.5):
-                if _STOPPING.is_set() or proc.poll() is not None:
-                    return
-            with _LOCK:
-                if _STATE[job]["state"] == "starting":
-                    _STATE[job]["state"] = "compiling"
-            try:
-                proc.stdin.write("go\n")
-                proc.stdin.flush()  # not closed: the reaper's communicate() does that
-            except OSError:         # the child has ended (it failed, or the server is stopping): its output says
-                pass
-        threading.Thread(target=open_gate, name="puffviz-warmup-gate", daemon=True).start()
+        _STATE[job]["state"] = "compiling"
     for line in proc.stdout:
         try:
             msg = json.loads(line)
@@ -140,8 +100,6 @@ def _run_child(job: str, extra_env: dict, gate: threading.Event | None = None) -
                 _STATE[job]["compiled"].append(msg["kernel"])
             if "total" in msg:
                 _STATE[job]["total"] = int(msg["total"])
-            if "ahead" in msg:
-                _STATE[job]["ahead"] = msg["ahead"]
         if msg.get("ready"):
             # every kernel of the job is compiled and written to the cache (numba writes each as it is compiled):
             # the runs need not wait for the child's interpreter to shut down (0.4 s), nor the next child
@@ -186,20 +144,18 @@ def job_for(collisions: bool) -> str:
 
 
 def status() -> dict:
-    """{job: dict(state "idle"|"starting"|"compiling"|"ready"|"failed", compiled (count), total, seconds, error,
-    ahead)}; ahead: the states of the event loop's compile in a child of the job's child (engine/ahead.py), as the
-    gated collisions job reported them at its gate (None before that, or without a gate)."""
+    """{job: dict(state "idle"|"starting"|"compiling"|"ready"|"failed", compiled (count), total, seconds, error)}."""
     now = time.monotonic()
     with _LOCK:
         out = {}
         for job in JOBS:
             s = _STATE.get(job)
             if s is None:
-                out[job] = dict(state="idle", compiled=0, total=None, seconds=0.0, error=None, ahead=None)
+                out[job] = dict(state="idle", compiled=0, total=None, seconds=0.0, error=None)
                 continue
             end = s["finished"] if s["finished"] is not None else now
             out[job] = dict(state=s["state"], compiled=len(set(s["compiled"])), total=s.get("total"),
-                            seconds=end - s["started"], error=s["error"], ahead=s.get("ahead"))
+                            seconds=end - s["started"], error=s["error"])
         return out
 
 
@@ -229,9 +185,7 @@ def describe(jobs) -> str | None:
         s = st[job]
         if s["state"] not in ("starting", "compiling"):
             continue
-        if s["state"] == "starting" and s["ahead"] and "running" in s["ahead"]:
-            parts.append(f"{JOB_TITLES[job]}: the event loop compiling, the rest next, {s['seconds']:.0f} s")
-        elif s["state"] == "starting":
+        if s["state"] == "starting" and s["compiled"] == 0:
             parts.append(f"{JOB_TITLES[job]}: next")
         else:
             parts.append(f"{JOB_TITLES[job]}: {s['compiled']} kernels compiled so far, {s['seconds']:.0f} s")
@@ -256,23 +210,11 @@ def stop_children() -> None:
             p.kill()
 
 
-def warmup_scene(job: str):
-    """The small run a job's child compiles for: every kernel that runs of its kind need (the same types; the
-    kernels do not depend on the number of particles)."""
-    from puffviz.scenes import load_scene
-
-    return load_scene("classroom-puff").with_changes(particles=200, collisions=job == "collisions")
-
-
-# What a child runs (with ``python -c``, so that it imports the engine, the scenes and this module only, not the app):
-# one small run of its kind, which compiles (or loads) every kernel that kind of run needs, and a JSON line per event.
+# What a child runs (with ``python -c``, so that it imports the engine and the scenes only, not the app): one small
+# run of its kind, which compiles (or loads) every kernel that kind of run needs, and a JSON line per event.
 CHILD_SCRIPT = r"""
 import importlib, json, os, pkgutil, sys
-from puffviz.app.warmup import GATE, warmup_scene
-gated = [GATE in sys.argv[2:]]
-# the server's own start (its first pages and pictures) goes first, and the free job before the event loop compiled
-# beside it (a child of the gated collisions job, which inherits its priority); idle cores are used all the same
-os.nice(19 if gated[0] else 5)
+os.nice(5)      # the server's own start (its first pages and pictures) goes first; idle cores are used all the same
 from numba.core import event
 import numba
 
@@ -280,17 +222,9 @@ def say(**msg):
     sys.stdout.write(json.dumps(msg) + "\n")
     sys.stdout.flush()
 
-from engine import ahead
-
 class Report(event.Listener):
     def on_start(self, ev):
-        if gated[0] and (ahead.jobs() or not ahead.enabled()):
-            # the first compile once the run has set its event loop compiling in a child (the Simulation's first
-            # step; before it, only the few random-key kernels that the free job compiles too, for the same
-            # signatures): the rest waits for the server's word that the free job has finished
-            gated[0] = False
-            say(ahead=[j["state"] for j in ahead.jobs()])
-            sys.stdin.readline()
+        pass
     def on_end(self, ev):
         d = ev.data.get("dispatcher") if isinstance(ev.data, dict) else None
         func = getattr(d, "py_func", None)
@@ -306,8 +240,9 @@ for info in pkgutil.iter_modules(engine.__path__):
         if isinstance(value, numba.core.registry.CPUDispatcher):
             names.add(value.py_func.__module__ + "." + value.py_func.__qualname__)
 say(total=len(names))
+from puffviz.scenes import load_scene
 job = sys.argv[1]
-sim = warmup_scene(job).build()
+sim = load_scene("classroom-puff").with_changes(particles=200, collisions=job == "collisions").build()
 sim.advance(0.003)
 sim.snapshot()
 sim.statistics()
