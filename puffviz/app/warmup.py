@@ -90,6 +90,9 @@ def _run_child(job: str, extra_env: dict) -> None:
     with _LOCK:
         _PROCS[job] = proc
         _STATE[job]["state"] = "compiling"
+        stopping = _STOPPING.is_set()
+    if stopping:         # stop_children ran before this child was registered, so it did not end it: end it here
+        proc.terminate()
     for line in proc.stdout:
         try:
             msg = json.loads(line)
