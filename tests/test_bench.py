@@ -249,3 +249,22 @@ def test_paper_totals_section_counts_each_hypothesis(report):
     base, wide = by_label["exact engine, default scenes"], by_label["gap 2 d"]
     for name in ("copper", "corn-pollen"):
         assert wide["scenes"][name]["first_50_ms"] < base["scenes"][name]["first_50_ms"], name
+
+
+def test_the_median_interval_is_the_sign_test_s():
+    """framework.median_interval against the textbook order statistics of the sign test's interval at 95 % (n = 9:
+    the 2nd and 8th; n = 32: the 10th and 23rd; n = 5: none), and its coverage of a known median by simulation:
+    at least 95 % of 4,000 lognormal samples of each size (the interval is conservative: its exact level is 0.961
+    at n = 9 and 0.980 at n = 32), with a margin of three binomial standard errors (0.01)."""
+    import numpy as np
+
+    from puffviz.bench.framework import median_interval
+
+    assert median_interval(np.arange(1.0, 10.0)) == (2.0, 8.0)
+    assert median_interval(np.arange(1.0, 33.0)) == (10.0, 23.0)
+    assert all(np.isnan(median_interval([1.0, 2.0, 3.0, 4.0, 5.0])))
+    rng = np.random.default_rng(7)
+    for n in (9, 15, 32):
+        cover = np.mean([lo <= 1.0 <= hi for lo, hi in (median_interval(rng.lognormal(0.0, 0.3, n))
+                                                         for _ in range(4000))])
+        assert cover >= 0.95 - 0.01, (n, cover)

@@ -5,12 +5,14 @@ seed: the median wall time of the advance over the repeats (and its range), the 
 own events, collisions, contact predictions), and coherent eddies once more with 0.5 ms collision blocks. The
 order of the runs is reversed every other repeat (A B C, C B A, ...), so that a machine that slows down or speeds
 up over the section weighs on both models alike. The figure that answers "is coherent slower?" is the median of
-each repeat's own ratio (coherent over the independent run beside it), with the number of repeats in which coherent
-was the faster: this machine's speed drifts by up to 2x within minutes, which moves the two medians apart at random
-but each repeat's two neighbouring runs together. The ratio of the two medians is given too. Coherent eddies give neighbours the same fluid velocity: half the collisions, but more
-eddy changes (a particle changes eddy at each cell it leaves, and each change of path searches for the next exit
-before the path's next drag refresh). Neighbours in one cell drift together, so the puff stays dense and its blocks
-hold more candidate pairs; the relative bounds of pairs that share a fluid velocity (engine/contact.py,
+each repeat's own ratio (coherent over the independent run beside it), with its 95 % confidence interval (the sign
+test's, free of any assumption on the distribution) and the number of repeats in which coherent was the faster
+(with the one-sided sign test's p-value): this machine's speed drifts by up to 2x within minutes, which moves the
+two medians apart at random but each repeat's two neighbouring runs together. The ratio of the two medians is given
+too. Coherent eddies give neighbours the same fluid velocity: half the collisions, but more eddy changes (a
+particle changes eddy at each cell it leaves, and each change of path searches for the next exit before the path's
+next drag refresh). Neighbours in one cell drift together, so the puff stays dense and its blocks hold more
+candidate pairs; the relative bounds of pairs that share a fluid velocity (engine/contact.py,
 engine/collisions.py) rule most of them out without a search.
 
 ``coherent``: the four Snyder & Lumley scenes without collisions, with collisions and independent eddies, and with
@@ -26,9 +28,10 @@ import math
 
 import numpy as np
 from matplotlib.figure import Figure
+from scipy.stats import binomtest
 
 from ..scenes import load_scene
-from .framework import SNYDER_LUMLEY, SectionResult, stats, table, timed_run
+from .framework import SNYDER_LUMLEY, SectionResult, median_interval, stats, table, timed_run
 
 MS = 1e3
 CM2 = 1e4
@@ -49,7 +52,7 @@ def section_eddies(cfg) -> SectionResult:
     if cfg.quick:
         base = base.with_changes(particles=1000)
     t_end = 0.05 if cfg.quick else base.end_time()
-    repeats = 1 if cfg.quick else 9
+    repeats = 1 if cfg.quick else 15
     models = ("independent", "coherent", f"coherent, {COHERENT_BLOCK * 1e3:g} ms blocks")
     changes = {models[0]: dict(eddy_model="independent"), models[1]: dict(eddy_model="coherent"),
                models[2]: dict(eddy_model="coherent", collision_block=COHERENT_BLOCK)}
@@ -72,6 +75,9 @@ def section_eddies(cfg) -> SectionResult:
     per_repeat = [c / i for c, i in zip(times["coherent"], times["independent"])]
     paired = stats(per_repeat)
     faster = sum(r < 1.0 for r in per_repeat)
+    lo, hi = median_interval(per_repeat)
+    p_faster = float(binomtest(faster, repeats, 0.5, alternative="greater").pvalue)
+    interval = f"95 % interval {lo:.2f}..{hi:.2f}" if np.isfinite(lo) else "too few repeats for a 95 % interval"
     md = (f"Copper, {base.release.count:,} particles, collisions on, to t = {t_end:.3f} s, the same seed; "
           f"{repeats} repeat(s) of each, alternating (the order reversed every other repeat); medians (range). "
           f"The last row: coherent eddies with "
@@ -80,15 +86,17 @@ def section_eddies(cfg) -> SectionResult:
           + table(["eddies", "advance wall (s)", "collisions", "eddies met", "own events", "contact predictions"],
                   rows)
           + f"\n\nCoherent / independent wall time, the median of each repeat's own ratio (default blocks): "
-            f"**{paired['median']:.2f}** ({paired['min']:.2f}..{paired['max']:.2f}); coherent was the faster in "
-            f"{faster} of {repeats} repeats (target: no slower, a median ratio of at most 1). The ratio of the "
+            f"**{paired['median']:.2f}** ({interval}; range {paired['min']:.2f}..{paired['max']:.2f}); coherent was "
+            f"the faster in {faster} of {repeats} repeats (one-sided sign test p = {p_faster:.3f}; target: no "
+            f"slower, a median ratio of at most 1). The ratio of the "
             f"medians: {ratio:.2f} (default blocks), {ratio2:.2f} ({COHERENT_BLOCK * 1e3:g} ms blocks).\n")
     summary = [["copper with collisions: coherent / independent eddies, wall time (target <= 1)",
-                f"per repeat {paired['median']:.2f} ({paired['min']:.2f}..{paired['max']:.2f}), coherent faster in "
-                f"{faster} of {repeats}; ratio of medians {ratio:.2f} "
+                f"per repeat {paired['median']:.2f} ({interval}), coherent faster in {faster} of {repeats} "
+                f"(p = {p_faster:.3f}); ratio of medians {ratio:.2f} "
                 f"({st['coherent']['median']:.2f} s / {st['independent']['median']:.2f} s)"]]
     return SectionResult("eddies", "Independent and coherent eddies: speed (copper, collisions)", md,
                          data={"t_end_s": t_end, "times": st, "paired_ratio": paired, "coherent_faster": faster,
+                               "paired_ratio_interval95": [lo, hi], "sign_test_p": p_faster,
                                "counts": counts},
                          summary=summary)
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import math
 import os
 import platform
 import subprocess
@@ -59,6 +60,23 @@ def stats(values) -> dict:
     v = np.asarray(values, float)
     return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()), "n": int(v.size),
             "values": [float(x) for x in v]}
+
+
+def median_interval(values, confidence: float = 0.95) -> tuple:
+    """A distribution-free confidence interval for the median of ``values`` (independent draws): the order statistics
+    x_(k) and x_(n+1-k) with the largest k for which a Binomial(n, 1/2) count falls below k with probability at most
+    (1 - confidence)/2, so the interval holds the median with at least that probability whatever the distribution.
+    (nan, nan) where n is too small for any such k (n < 6 at 95 %)."""
+    from scipy.stats import binom
+
+    v = np.sort(np.asarray(values, float))
+    n = v.size
+    k = int(binom.ppf((1.0 - confidence) / 2.0, n, 0.5)) if n else 0
+    while k > 0 and binom.cdf(k - 1, n, 0.5) > (1.0 - confidence) / 2.0:
+        k -= 1
+    if k < 1:
+        return math.nan, math.nan
+    return float(v[k - 1]), float(v[n - k])
 
 
 def fmt_t(s: dict, unit: float = 1.0, digits: int = 3) -> str:
