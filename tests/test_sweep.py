@@ -159,6 +159,27 @@ def test_tiny_sweep_points_and_keys(tiny_file):
     assert sw.run_key(scene.with_changes(tangential_restitution=0.5)) != sweep.runs[0].key
 
 
+def test_a_sweep_varies_the_eddy_model(tmp_path, capsys):
+    """eddy_model is an engine.Params field like any other: a sweep over the two models gives one point each, whose
+    runs' scenes carry it (compared with the scene built directly, by run key) and differ only there; a model that
+    does not exist is refused up front, naming the file's field and the choices."""
+    path = tmp_path / "eddies.toml"
+    path.write_text("[sweep]\nscene = 'copper'\nseeds = 2\n[fixed]\nparticles = 200\nduration = 0.01\n"
+                    "collisions = true\n[vary]\neddy_model = ['independent', 'coherent']\n")
+    sweep = sw.load_sweep(path)
+    assert sweep.axes == (("eddy_model", ("independent", "coherent")),)
+    assert [r.scene.params.eddy_model for r in sweep.runs] == ["independent"] * 2 + ["coherent"] * 2
+    for run in sweep.runs:
+        direct = load_scene("copper").with_changes(particles=200, collisions=True,
+                                                   eddy_model=run.scene.params.eddy_model, seed=run.scene.seed)
+        assert sw.run_key(dataclasses.replace(direct, duration=0.01)) == run.key
+    assert len({r.key for r in sweep.runs}) == 4
+    path.write_text(path.read_text().replace("'coherent'", "'swirly'"))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "eddy_model" in err and "swirly" in err and "Traceback" not in err, err
+
+
 def test_ranges(tmp_path):
     """Ranges against numpy's linspace / geomspace and the plain arithmetic of start + k step (rounded to 12
     significant digits, so 0.1 steps give 0.3, not 0.30000000000000004)."""
