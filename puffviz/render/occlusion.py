@@ -221,19 +221,6 @@ def merged(sorted_indices, count, extra):
     return out[:m]
 
 
-@numba.njit(cache=True, nogil=True)
-def extreme_points(points):
-    """Indices of the points with the smallest and the largest coordinate along each axis (6, some may repeat)."""
-    out = np.zeros(6, np.int64)
-    for i in range(1, points.shape[0]):
-        for c in range(3):
-            if points[i, c] < points[out[2 * c], c]:
-                out[2 * c] = i
-            if points[i, c] > points[out[2 * c + 1], c]:
-                out[2 * c + 1] = i
-    return out
-
-
 class Occlusion:
     """The scratch of :func:`visible_points` for one viewport, kept between frames."""
 
@@ -256,7 +243,8 @@ class Occlusion:
             self._keep = np.empty(n, np.int64)
         x, y, z = window_coordinates(points, np.asarray(matrix, dtype=np.float64), width, height)
         m = visible_points(x, y, z, int(side), width, height, SHIFT, DEPTH_SLACK, self._keep)
-        return merged(self._keep, m, extreme_points(points))
+        extremes = np.concatenate([np.argmin(points, axis=0), np.argmax(points, axis=0)])
+        return merged(self._keep, m, extremes.astype(np.int64))
 
 
 def warm() -> None:
