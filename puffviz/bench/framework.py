@@ -71,9 +71,8 @@ def median_interval(values, confidence: float = 0.95) -> tuple:
 
     v = np.sort(np.asarray(values, float))
     n = v.size
+    # the smallest k with P(count <= k) >= (1 - confidence)/2, so P(count <= k - 1) is below it
     k = int(binom.ppf((1.0 - confidence) / 2.0, n, 0.5)) if n else 0
-    while k > 0 and binom.cdf(k - 1, n, 0.5) > (1.0 - confidence) / 2.0:
-        k -= 1
     if k < 1:
         return math.nan, math.nan
     return float(v[k - 1]), float(v[n - k])
